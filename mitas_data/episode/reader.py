@@ -1,0 +1,439 @@
+"""Read episode files (format v1): each stream as timestamps + arrays, by time range, lazily.
+
+Example::
+
+    from mitas_data.episode import EpisodeReader
+
+    with EpisodeReader("ep.mcap") as ep:
+        print(ep.info.task, ep.streams["gelsight"].count)
+        times, frames = ep.read_images("gelsight", start_ns=t0, end_ns=t0 + 60_000_000)
+        events = ep.read_events(start_ns=t0, end_ns=t1)      # EVENT_DTYPE, sorted by t
+
+Time ranges are half-open ``[start_ns, end_ns)`` on **log time** (host receive time), answered
+from the chunk index so only the chunks that overlap are read. Returned ``times`` are the
+messages' **publish times** (sensor time on the host clock), which is what synchronisation uses;
+for events, ``t`` is each event's own time.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, NamedTuple
+
+import cv2
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Message, Schema
+from mcap.summary import Summary
+
+from ..errors import (
+    EpisodeError,
+    FormatVersionError,
+    MissingStreamError,
+    NotAnEpisodeError,
+    TruncatedEpisodeError,
+)
+from . import codec
+from .metadata import EpisodeInfo, SensorInfo, sensors_from_record
+from .spec import (
+    CALIBRATION_RECORD,
+    EPISODE_RECORD,
+    EVENT_DTYPE,
+    EVETAC_REFERENCE,
+    FORMAT_MAJOR,
+    GELSIGHT_REFERENCE,
+    OUTCOME_RECORD,
+    PROFILE,
+    SENSORS_RECORD,
+    STREAMS,
+    TOPIC_TO_STREAM,
+)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_MESSAGE_INDEX_OPCODE = 0x07
+_EVENT_SLACK_NS = codec.MAX_PACKET_SPAN_NS
+
+
+@dataclass(frozen=True, slots=True)
+class StreamInfo:
+    """Summary of one stream, from the file's index (no message is decoded).
+
+    Attributes:
+        name: stream name; topic, schema: its channel's topic and schema name.
+        count: number of messages.
+        first_ns, last_ns: first and last log time, int ns (0 when empty).
+        log_times: every message's log time, int64 ns, sorted.
+    """
+
+    name: str
+    topic: str
+    schema: str
+    count: int
+    first_ns: int
+    last_ns: int
+    log_times: np.ndarray
+
+    @property
+    def duration_s(self) -> float:
+        return (self.last_ns - self.first_ns) / 1e9
+
+    @property
+    def rate_hz(self) -> float:
+        """Measured message rate, Hz (0 for fewer than two messages)."""
+        span = self.last_ns - self.first_ns
+        return (self.count - 1) / (span / 1e9) if self.count > 1 and span > 0 else 0.0
+
+
+class ImageSeries(NamedTuple):
+    """Image frames: ``times`` int64 (N,) publish ns, ``frames`` uint8 (N, H, W[, 3])."""
+
+    times: np.ndarray
+    frames: np.ndarray
+
+
+class PoseSeries(NamedTuple):
+    """End-effector poses: ``times`` (N,) ns, ``position`` (N, 3) m, ``orientation`` (N, 4) xyzw,
+    ``yaw`` (N,) rad."""
+
+    times: np.ndarray
+    position: np.ndarray
+    orientation: np.ndarray
+    yaw: np.ndarray
+
+
+class ActionSeries(NamedTuple):
+    """Actions: ``times`` (N,) ns, ``delta`` (N, 4) = dx, dy, dz [m], dyaw [rad]."""
+
+    times: np.ndarray
+    delta: np.ndarray
+
+
+class GripperSeries(NamedTuple):
+    """Gripper: ``times`` (N,) ns, ``width`` (N,) m, ``force`` (N,) N, ``closed`` (N,) bool."""
+
+    times: np.ndarray
+    width: np.ndarray
+    force: np.ndarray
+    closed: np.ndarray
+
+
+def check_format_version(version: str, *, path: Path) -> tuple[int, int]:
+    """Parse ``MAJOR.MINOR``; a major version newer than this library's is an error."""
+    try:
+        major, minor = (int(v) for v in version.split(".", 1))
+    except ValueError as err:
+        raise EpisodeError(f"format_version {version!r} is not MAJOR.MINOR", path=path) from err
+    if major > FORMAT_MAJOR:
+        raise FormatVersionError(
+            f"format version {version} is newer than this mitas reads ({FORMAT_MAJOR}.x)",
+            path=path,
+            hint="upgrade mitas (pip install -U mitas)",
+        )
+    return major, minor
+
+
+def open_summary(path: Path, f: IO[bytes]) -> tuple[SeekingReader, Summary]:
+    """Open an MCAP file of the mitas profile and read its summary, mapping failures to errors."""
+    head = f.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise NotAnEpisodeError("not an MCAP file (bad magic bytes)", path=path)
+    f.seek(0)
+    reader = SeekingReader(f)
+    try:
+        header = reader.get_header()
+    except (McapError, struct.error, ValueError, EOFError) as err:
+        raise NotAnEpisodeError(f"unreadable MCAP header: {err}", path=path) from err
+    if header.profile != PROFILE:
+        raise NotAnEpisodeError(
+            f"MCAP profile is {header.profile!r}, not {PROFILE!r}",
+            path=path,
+            hint="convert foreign recordings with `mitas convert`",
+        )
+    f.seek(-len(MCAP_MAGIC), os.SEEK_END)
+    if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+        raise TruncatedEpisodeError(
+            "file ends before its footer (the recorder did not finish it)",
+            path=path,
+            hint=f"salvage it with `mitas recover {path} -o FIXED.mcap`",
+        )
+    try:
+        summary = reader.get_summary()
+    except (McapError, struct.error, ValueError, EOFError) as err:
+        raise TruncatedEpisodeError(
+            f"corrupt summary section: {err}", path=path, hint="try `mitas recover`"
+        ) from err
+    if summary is None:
+        raise TruncatedEpisodeError(
+            "file has no summary section", path=path, hint="try `mitas recover`"
+        )
+    return reader, summary
+
+
+class EpisodeReader:
+    """Reads one mitas episode file; a context manager.
+
+    Args:
+        path: the ``.mcap`` file.
+
+    Raises:
+        NotAnEpisodeError: not MCAP, or MCAP of another profile.
+        TruncatedEpisodeError: no footer/summary (use ``mitas recover``).
+        FormatVersionError: newer major format version.
+        EpisodeError: missing or malformed ``mitas.episode`` metadata.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        try:
+            self._file: IO[bytes] = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        except FileNotFoundError as err:
+            raise EpisodeError("no such file", path=self.path) from err
+        except OSError as err:
+            raise EpisodeError(f"cannot open: {err.strerror}", path=self.path) from err
+        try:
+            self._reader, self._summary = open_summary(self.path, self._file)
+            records = {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        except (McapError, struct.error, ValueError, EOFError) as err:
+            self._file.close()
+            raise TruncatedEpisodeError(f"corrupt file: {err}", path=self.path) from err
+        except BaseException:
+            self._file.close()
+            raise
+        if EPISODE_RECORD not in records:
+            self._file.close()
+            raise EpisodeError(f"no {EPISODE_RECORD} metadata record", path=self.path)
+        self.records: dict[str, dict[str, str]] = records
+        episode = records[EPISODE_RECORD]
+        self.format_version = check_format_version(
+            episode.get("format_version", "?"), path=self.path
+        )
+        self.info: EpisodeInfo = EpisodeInfo.from_record(episode, path=str(self.path))
+        self.sensors: dict[str, SensorInfo] = sensors_from_record(records.get(SENSORS_RECORD, {}))
+        self.calibration: dict[str, str] = records.get(CALIBRATION_RECORD, {})
+        self.outcome: dict[str, str] | None = records.get(OUTCOME_RECORD)
+        self._channels: dict[str, Channel] = {}
+        for channel in self._summary.channels.values():
+            stream = channel.metadata.get("mitas.stream") or TOPIC_TO_STREAM.get(channel.topic)
+            if stream in STREAMS:
+                self._channels[stream] = channel
+        self._streams: dict[str, StreamInfo] | None = None
+
+    # --- lifecycle -------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> EpisodeReader:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # --- summary ---------------------------------------------------------------------------------
+
+    @property
+    def success(self) -> bool | None:
+        """The recorded outcome: True, False, or None when unknown."""
+        value = (self.outcome or {}).get("success", "unknown")
+        return {"true": True, "false": False}.get(value)
+
+    def schema_of(self, stream: str) -> str:
+        channel = self._channel(stream)
+        schema: Schema | None = self._summary.schemas.get(channel.schema_id)
+        return schema.name if schema is not None else ""
+
+    def _channel(self, stream: str) -> Channel:
+        channel = self._channels.get(stream)
+        if channel is None:
+            raise MissingStreamError(
+                "stream is absent from the episode", path=self.path, stream=stream
+            )
+        return channel
+
+    @property
+    def streams(self) -> dict[str, StreamInfo]:
+        """Per-stream counts and log times, read from the message indexes (nothing decoded)."""
+        if self._streams is None:
+            self._streams = self._index_streams()
+        return self._streams
+
+    def has(self, stream: str) -> bool:
+        return stream in self._channels
+
+    def _index_streams(self) -> dict[str, StreamInfo]:
+        by_channel: dict[int, list[np.ndarray]] = {c.id: [] for c in self._channels.values()}
+        for chunk in self._summary.chunk_indexes:
+            for channel_id, offset in chunk.message_index_offsets.items():
+                if channel_id in by_channel:
+                    by_channel[channel_id].append(self._read_message_index(offset))
+        out: dict[str, StreamInfo] = {}
+        for stream, channel in self._channels.items():
+            parts = by_channel[channel.id]
+            times = np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+            out[stream] = StreamInfo(
+                name=stream,
+                topic=channel.topic,
+                schema=self.schema_of(stream),
+                count=len(times),
+                first_ns=int(times[0]) if len(times) else 0,
+                last_ns=int(times[-1]) if len(times) else 0,
+                log_times=times,
+            )
+        return out
+
+    def _read_message_index(self, offset: int) -> np.ndarray:
+        self._file.seek(offset)
+        head = self._file.read(1 + 8 + 2 + 4)
+        opcode, _length, _channel, nbytes = struct.unpack("<BQHI", head)
+        if opcode != _MESSAGE_INDEX_OPCODE:
+            raise EpisodeError("corrupt message index", path=self.path)
+        pairs = np.frombuffer(self._file.read(nbytes), "<u8").reshape(-1, 2)
+        return pairs[:, 0].astype(np.int64)
+
+    @property
+    def start_ns(self) -> int:
+        """Earliest log time over all streams."""
+        return min((s.first_ns for s in self.streams.values() if s.count), default=0)
+
+    @property
+    def end_ns(self) -> int:
+        """Latest log time over all streams."""
+        return max((s.last_ns for s in self.streams.values() if s.count), default=0)
+
+    # --- messages --------------------------------------------------------------------------------
+
+    def iter_raw(
+        self, stream: str, *, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[Message]:
+        """The stream's undecoded MCAP messages with log time in [start_ns, end_ns), in order."""
+        topic = self._channel(stream).topic
+        try:
+            for _schema, _channel, message in self._reader.iter_messages(
+                topics=[topic], starting_at=start_ns, ending_before=end_ns
+            ):
+                yield message
+        except (McapError, struct.error, ValueError, EOFError) as err:
+            raise EpisodeError(f"corrupt chunk: {err}", path=self.path, stream=stream) from err
+
+    def iter_images(
+        self, stream: str, *, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield (publish ns, uint8 frame) of an image stream, one at a time."""
+        schema = self.schema_of(stream)
+        for message in self.iter_raw(stream, start_ns=start_ns, end_ns=end_ns):
+            _, frame = self._decode(stream, message, lambda d: codec.decode_image(schema, d))
+            yield message.publish_time, frame
+
+    def read_images(
+        self, stream: str, *, start_ns: int | None = None, end_ns: int | None = None
+    ) -> ImageSeries:
+        """All frames of an image stream in [start_ns, end_ns) (log time), stacked."""
+        times: list[int] = []
+        frames: list[np.ndarray] = []
+        for t, frame in self.iter_images(stream, start_ns=start_ns, end_ns=end_ns):
+            times.append(t)
+            frames.append(frame)
+        if not frames:
+            shape = self._image_shape(stream)
+            return ImageSeries(np.zeros(0, np.int64), np.zeros((0, *shape), np.uint8))
+        return ImageSeries(np.asarray(times, np.int64), np.stack(frames))
+
+    def _image_shape(self, stream: str) -> tuple[int, ...]:
+        info = self.sensors.get(stream)
+        h, w = (info.height, info.width) if info else (0, 0)
+        return (h, w) if stream == "evetac_frames" else (h, w, 3)
+
+    def read_events(self, *, start_ns: int | None = None, end_ns: int | None = None) -> np.ndarray:
+        """Evetac events whose own time ``t`` lies in [start_ns, end_ns), as ``EVENT_DTYPE``.
+
+        Packets are at most 100 ms long, so packets logged up to 100 ms before ``start_ns``
+        are read too and filtered by event time.
+        """
+        lo = None if start_ns is None else max(0, start_ns - _EVENT_SLACK_NS)
+        parts = [
+            self._decode("evetac", m, codec.decode_events)[1]
+            for m in self.iter_raw("evetac", start_ns=lo, end_ns=end_ns)
+        ]
+        events = np.concatenate(parts) if parts else np.zeros(0, EVENT_DTYPE)
+        if len(events) and np.any(np.diff(events["t"]) < 0):
+            events = events[np.argsort(events["t"], kind="stable")]
+        if start_ns is not None or end_ns is not None:
+            t = events["t"]
+            keep = np.ones(len(events), bool)
+            if start_ns is not None:
+                keep &= t >= start_ns
+            if end_ns is not None:
+                keep &= t < end_ns
+            events = events[keep]
+        return events
+
+    def read_poses(self, *, start_ns: int | None = None, end_ns: int | None = None) -> PoseSeries:
+        """End-effector poses in [start_ns, end_ns)."""
+        rows = [
+            self._decode("ee_pose", m, codec.decode_pose)
+            for m in self.iter_raw("ee_pose", start_ns=start_ns, end_ns=end_ns)
+        ]
+        times = np.array([r[0] for r in rows], np.int64)
+        pos = np.array([r[1] for r in rows], float).reshape(-1, 3)
+        quat = np.array([r[2] for r in rows], float).reshape(-1, 4)
+        return PoseSeries(times, pos, quat, codec.quaternion_to_yaw(quat))
+
+    def read_actions(
+        self, *, start_ns: int | None = None, end_ns: int | None = None
+    ) -> ActionSeries:
+        """Actions in [start_ns, end_ns)."""
+        rows = [
+            self._decode("action", m, codec.decode_action)
+            for m in self.iter_raw("action", start_ns=start_ns, end_ns=end_ns)
+        ]
+        times = np.array([r[0] for r in rows], np.int64)
+        return ActionSeries(times, np.array([r[1] for r in rows], float).reshape(-1, 4))
+
+    def read_gripper(
+        self, *, start_ns: int | None = None, end_ns: int | None = None
+    ) -> GripperSeries:
+        """Gripper states in [start_ns, end_ns)."""
+        rows = [
+            self._decode("gripper", m, codec.decode_gripper)
+            for m in self.iter_raw("gripper", start_ns=start_ns, end_ns=end_ns)
+        ]
+        return GripperSeries(
+            np.array([r[0] for r in rows], np.int64),
+            np.array([r[1] for r in rows], float),
+            np.array([r[2] for r in rows], float),
+            np.array([r[3] for r in rows], bool),
+        )
+
+    def reference(self, sensor: str) -> np.ndarray | None:
+        """No-contact reference frame of ``gelsight`` (RGB) or ``evetac`` (mono), if attached."""
+        name = {"gelsight": GELSIGHT_REFERENCE, "evetac": EVETAC_REFERENCE}.get(sensor)
+        for attachment in self._reader.iter_attachments():
+            if attachment.name == name:
+                flag = cv2.IMREAD_COLOR if sensor == "gelsight" else cv2.IMREAD_GRAYSCALE
+                img = cv2.imdecode(np.frombuffer(attachment.data, np.uint8), flag)
+                if img is None:
+                    raise EpisodeError(f"attachment {name} is not a PNG image", path=self.path)
+                return np.ascontiguousarray(img[..., ::-1]) if img.ndim == 3 else img
+        return None
+
+    def _decode(self, stream: str, message: Message, fn: Any) -> Any:
+        try:
+            return fn(message.data)
+        except Exception as err:  # DataError, protobuf DecodeError
+            raise EpisodeError(
+                f"cannot decode message: {err}",
+                path=self.path,
+                stream=stream,
+                time_ns=message.log_time,
+            ) from err
