@@ -189,15 +189,11 @@ class EpisodeWriter:
             )
         return t
 
-    def _add(self, stream: str, t: int, data: bytes, publish_ns: int | None) -> None:
+    def _add(self, stream: str, t: int, data: bytes, publish: int) -> None:
         channel = self._channel(stream)
         seq = self.counts.get(stream, 0)
         self._mcap.add_message(
-            channel_id=channel,
-            log_time=t,
-            data=data,
-            publish_time=t if publish_ns is None else int(publish_ns),
-            sequence=seq,
+            channel_id=channel, log_time=t, data=data, publish_time=publish, sequence=seq
         )
         self.counts[stream] = seq + 1
         self._last[stream] = t
@@ -253,36 +249,35 @@ class EpisodeWriter:
                 time_ns=t,
             )
         self._check_shape(stream, t, image.shape)
+        pub = _publish(t, publish_ns)
         if spec.schema == "foxglove.CompressedImage":
-            data = codec.encode_jpeg(t, image, frame_id=spec.frame_id, quality=self._jpeg_quality)
+            data = codec.encode_jpeg(pub, image, frame_id=spec.frame_id, quality=self._jpeg_quality)
         else:
-            data = codec.encode_raw(t, image, frame_id=spec.frame_id)
-        self._add(stream, t, data, publish_ns)
+            data = codec.encode_raw(pub, image, frame_id=spec.frame_id)
+        self._add(stream, t, data, pub)
 
     def write_events(self, t_ns: int, events: np.ndarray, *, publish_ns: int | None = None) -> None:
-        """Write one packet of Evetac events (``EVENT_DTYPE``), stamped ``t_ns``.
+        """Write one packet of Evetac events (``EVENT_DTYPE``) received at ``t_ns``.
 
-        Event times must be sorted and lie in [t_ns, t_ns + 100 ms); an empty packet is allowed
-        (and expected: a sensor sends packets at its rate even when nothing happens).
+        The packet is stamped with ``publish_ns`` (default ``t_ns``); event times must be sorted
+        and lie in [stamp, stamp + 100 ms). An empty packet is allowed (and expected: a sensor
+        sends packets at its rate even when nothing happens).
         """
         t = self._check_time("evetac", t_ns)
+        pub = _publish(t, publish_ns)
         if events.dtype != EVENT_DTYPE:
             events = _as_events(events, self.path, t)
         if len(events):
             ts = events["t"]
-            if ts[0] < t or ts[-1] >= t + codec.MAX_PACKET_SPAN_NS or np.any(np.diff(ts) < 0):
+            if ts[0] < pub or ts[-1] >= pub + codec.MAX_PACKET_SPAN_NS or np.any(np.diff(ts) < 0):
                 raise EpisodeWriteError(
                     "event times must be sorted and within [stamp, stamp + 100 ms)",
                     path=self.path,
                     stream="evetac",
                     time_ns=t,
                 )
-        self._add(
-            "evetac",
-            t,
-            codec.encode_events(t, events, frame_id=STREAMS["evetac"].frame_id),
-            publish_ns,
-        )
+        data = codec.encode_events(pub, events, frame_id=STREAMS["evetac"].frame_id)
+        self._add("evetac", t, data, pub)
 
     def write_pose(
         self,
@@ -301,13 +296,10 @@ class EpisodeWriter:
                 "give exactly one of yaw_rad and orientation_xyzw", path=self.path, stream="ee_pose"
             )
         q = codec.yaw_to_quaternion(float(yaw_rad)) if yaw_rad is not None else orientation_xyzw
-        data = codec.encode_pose(
-            t,
-            np.asarray(position_m, float),
-            np.asarray(q, float),
-            frame_id=STREAMS["ee_pose"].frame_id,
-        )
-        self._add("ee_pose", t, data, publish_ns)
+        pub = _publish(t, publish_ns)
+        position = np.asarray(position_m, float)
+        data = codec.encode_pose(pub, position, np.asarray(q, float), frame_id="base")
+        self._add("ee_pose", t, data, pub)
 
     def write_action(
         self, t_ns: int, delta: Sequence[float] | np.ndarray, *, publish_ns: int | None = None
@@ -322,9 +314,8 @@ class EpisodeWriter:
                 stream="action",
                 time_ns=t,
             )
-        self._add(
-            "action", t, codec.encode_action(t, d, frame_id=STREAMS["action"].frame_id), publish_ns
-        )
+        pub = _publish(t, publish_ns)
+        self._add("action", t, codec.encode_action(pub, d, frame_id="ee"), pub)
 
     def write_gripper(
         self,
@@ -337,10 +328,11 @@ class EpisodeWriter:
     ) -> None:
         """Write the gripper state: opening in m, grasp force in N."""
         t = self._check_time("gripper", t_ns)
+        pub = _publish(t, publish_ns)
         data = codec.encode_gripper(
-            t, width_m=width_m, force_n=force_n, closed=closed, frame_id=STREAMS["gripper"].frame_id
+            pub, width_m=width_m, force_n=force_n, closed=closed, frame_id="gripper"
         )
-        self._add("gripper", t, data, publish_ns)
+        self._add("gripper", t, data, pub)
 
     def add_reference(self, sensor: str, image: np.ndarray) -> None:
         """Attach the no-contact reference frame of ``gelsight`` (RGB) or ``evetac`` (mono), PNG."""
@@ -394,6 +386,10 @@ class EpisodeWriter:
         outcome.update(aborted="true", abort_reason=reason[:500])
         self._finish(outcome)
         return self.partial
+
+
+def _publish(t: int, publish_ns: int | None) -> int:
+    return t if publish_ns is None else int(publish_ns)
 
 
 def _as_events(events: Any, path: Path, t: int) -> np.ndarray:
