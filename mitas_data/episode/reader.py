@@ -415,6 +415,10 @@ class EpisodeReader:
             np.array([r[3] for r in rows], bool),
         )
 
+    def attachment_names(self) -> list[str]:
+        """Names of the file's attachments, from the summary."""
+        return [a.name for a in self._summary.attachment_indexes]
+
     def reference(self, sensor: str) -> np.ndarray | None:
         """No-contact reference frame of ``gelsight`` (RGB) or ``evetac`` (mono), if attached."""
         name = {"gelsight": GELSIGHT_REFERENCE, "evetac": EVETAC_REFERENCE}.get(sensor)

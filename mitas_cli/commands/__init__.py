@@ -1,0 +1,1 @@
+"""One module per ``mitas`` subcommand; each has ``register(app)``."""

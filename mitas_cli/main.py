@@ -1,0 +1,52 @@
+"""The ``mitas`` command line: the root only wires commands; errors become messages here, once.
+
+Set ``MITAS_DEBUG=1`` to see the full traceback of an error.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import typer
+
+from mitas_data.errors import MitasError
+
+from ._console import err_console
+from .commands import info, record, recover, validate
+
+app = typer.Typer(
+    name="mitas",
+    help="Data toolkit and episode format for multi-resolution tactile imitation learning.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+for module in (record, info, validate, recover):
+    module.register(app)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``mitas`` console script; returns the exit code."""
+    debug = os.environ.get("MITAS_DEBUG", "") not in ("", "0")
+    try:
+        app(args=argv, prog_name="mitas")
+    except SystemExit as exit_:
+        code = exit_.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    except MitasError as err:
+        if debug:
+            raise
+        err_console.print(f"[bold red]error:[/] {err.render()}", highlight=False)
+        if err.hint:
+            err_console.print(f"[dim]hint:[/] {err.hint}", highlight=False)
+        return err.exit_code
+    except KeyboardInterrupt:
+        err_console.print("[yellow]interrupted[/]")
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
