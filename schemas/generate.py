@@ -19,9 +19,17 @@ OUT = ROOT / "mitas_data" / "episode" / "proto"
 def main() -> int:
     from grpc_tools import protoc
 
+    well_known = Path(protoc.__file__).parent / "_proto"
     with tempfile.TemporaryDirectory() as tmp:
         rc = protoc.main(
-            ["protoc", f"-I{ROOT / 'schemas'}", f"--python_out={tmp}", f"--pyi_out={tmp}", PROTO]
+            [
+                "protoc",
+                f"-I{ROOT / 'schemas'}",
+                f"-I{well_known}",
+                f"--python_out={tmp}",
+                f"--pyi_out={tmp}",
+                PROTO,
+            ]
         )
         if rc != 0:
             return int(rc)

@@ -1,0 +1,118 @@
+"""Write → read round trips: lossless streams bit-exact, JPEG close, time ranges exact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mitas_data.episode import EpisodeReader, EpisodeWriter
+from mitas_data.errors import EpisodeWriteError, MissingStreamError
+
+from .conftest import T0, Written, write_synthetic
+
+
+def test_lossless_streams_are_bit_exact(good_episode: Written) -> None:
+    w = good_episode
+    with EpisodeReader(w.path) as ep:
+        for stream in ("gelsight", "evetac_frames"):
+            times, frames = ep.read_images(stream)
+            assert times.tolist() == w.times[stream]
+            assert np.array_equal(frames, np.stack(w.images[stream]))
+        events = ep.read_events()
+        assert events.dtype == w.all_events().dtype
+        assert np.array_equal(events, w.all_events())
+        poses = ep.read_poses()
+        assert poses.times.tolist() == w.times["ee_pose"]
+        assert np.array_equal(poses.position, np.stack([p for p, _ in w.poses]))
+        assert np.allclose(poses.yaw, [y for _, y in w.poses], atol=1e-12)
+        actions = ep.read_actions()
+        assert np.array_equal(actions.delta, np.stack(w.actions))
+        grip = ep.read_gripper()
+        assert grip.width.tolist() == [g[0] for g in w.gripper]
+        assert grip.force.tolist() == [g[1] for g in w.gripper]
+        assert grip.closed.tolist() == [g[2] for g in w.gripper]
+        assert np.array_equal(ep.reference("gelsight"), w.references["gelsight"])
+        assert np.array_equal(ep.reference("evetac"), w.references["evetac"])
+
+
+def test_wrist_jpeg_is_close(good_episode: Written) -> None:
+    with EpisodeReader(good_episode.path) as ep:
+        times, frames = ep.read_images("wrist")
+    ref = np.stack(good_episode.images["wrist"]).astype(float)
+    assert times.tolist() == good_episode.times["wrist"]
+    mse = np.mean((frames.astype(float) - ref) ** 2)
+    assert 10 * np.log10(255**2 / mse) > 30  # PSNR in dB
+
+
+def test_metadata_and_index(good_episode: Written) -> None:
+    with EpisodeReader(good_episode.path) as ep:
+        assert ep.info.task == "synthetic" and ep.info.episode_index == 3
+        assert ep.success is True
+        assert ep.sensors["gelsight"].width == 40 and ep.sensors["gelsight"].height == 30
+        for stream, times in good_episode.times.items():
+            info = ep.streams[stream]
+            assert info.count == len(times)
+            assert (info.first_ns, info.last_ns) == (times[0], times[-1])
+
+
+@pytest.mark.parametrize(("lo_s", "hi_s"), [(0.0, 0.5), (0.9, 1.3), (1.0, 1.0), (2.5, 9.0)])
+def test_time_range_reads_exactly_the_range(
+    good_episode: Written, lo_s: float, hi_s: float
+) -> None:
+    lo, hi = T0 + int(lo_s * 1e9), T0 + int(hi_s * 1e9)
+    with EpisodeReader(good_episode.path) as ep:
+        times, frames = ep.read_images("gelsight", start_ns=lo, end_ns=hi)
+        expect = [i for i, t in enumerate(good_episode.times["gelsight"]) if lo <= t < hi]
+        assert times.tolist() == [good_episode.times["gelsight"][i] for i in expect]
+        if expect:
+            assert np.array_equal(
+                frames, np.stack([good_episode.images["gelsight"][i] for i in expect])
+            )
+        events = ep.read_events(start_ns=lo, end_ns=hi)
+        all_ev = good_episode.all_events()
+        assert np.array_equal(events, all_ev[(all_ev["t"] >= lo) & (all_ev["t"] < hi)])
+
+
+def test_missing_stream_is_a_clear_error(tmp_path) -> None:
+    w = write_synthetic(tmp_path / "ep.mcap", duration_s=0.5, streams=("wrist", "action"))
+    with EpisodeReader(w.path) as ep, pytest.raises(MissingStreamError, match="gelsight"):
+        ep.read_images("gelsight")
+
+
+def test_writer_refuses_overwrite_and_bad_samples(tmp_path, good_episode: Written) -> None:
+    from mitas_data.episode import EpisodeInfo, SensorInfo
+
+    info = EpisodeInfo(task="t", episode_index=0)
+    with pytest.raises(EpisodeWriteError, match="exists"):
+        EpisodeWriter(good_episode.path, info=info, sensors={})
+    path = tmp_path / "ep.mcap"
+    sensors = {"gelsight": SensorInfo("gs", width=4, height=3, rate_hz=25)}
+    with (
+        pytest.raises(EpisodeWriteError, match="not after"),
+        EpisodeWriter(path, info=info, sensors=sensors) as w,
+    ):
+        w.write_image("gelsight", T0 + 10, np.zeros((3, 4, 3), np.uint8))
+        w.write_image("gelsight", T0 + 10, np.zeros((3, 4, 3), np.uint8))
+    # an aborted recording keeps its .partial name and never looks finished
+    assert not path.exists()
+    assert (tmp_path / "ep.mcap.partial").exists()
+    with (
+        pytest.raises(EpisodeWriteError, match="uint8"),
+        EpisodeWriter(tmp_path / "b.mcap", info=info, sensors=sensors) as w,
+    ):
+        w.write_image("gelsight", T0, np.zeros((3, 4, 3), np.float32))
+
+
+def test_output_under_a_file_is_a_clear_error(tmp_path) -> None:
+    from mitas_data.episode import EpisodeInfo
+
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(EpisodeWriteError, match="cannot write"):
+        EpisodeWriter(blocker / "ep.mcap", info=EpisodeInfo(task="t", episode_index=0), sensors={})
+
+
+def test_same_input_gives_same_bytes(tmp_path) -> None:
+    a = write_synthetic(tmp_path / "a.mcap", duration_s=1.0, seed=5)
+    b = write_synthetic(tmp_path / "b.mcap", duration_s=1.0, seed=5)
+    assert a.path.read_bytes() == b.path.read_bytes()
