@@ -207,6 +207,45 @@ def require_streams(reader: EpisodeReader, config: WindowConfig, sensors: Sequen
             )
 
 
+def plan_windows(
+    action_ns: NDArray[np.int64],
+    frame_ns: Mapping[str, NDArray[np.int64]],
+    first_event_ns: int | None,
+    config: WindowConfig,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], dict[str, NDArray[np.int64]]]:
+    """Which control steps become observations, and which frames each samples (pure).
+
+    Args:
+        action_ns: action publish times, int64 ``[M]`` (the observation clock).
+        frame_ns: per image sensor key, its stream's frame times (sorted), int64 ``[F]``.
+        first_event_ns: first Evetac packet time when raw events are used, else None.
+        config: window parameters (``start_policy``, ``n_obs``, ``window_ns``, frames).
+
+    Returns:
+        ``(obs_action [N], history [N, n_obs], sample_idx {sensor: [N, n_obs, n_frames]})``.
+    """
+    m = action_ns.shape[0]
+    rows = np.arange(m, dtype=np.int64)
+    lag = np.arange(config.n_obs - 1, -1, -1, dtype=np.int64)
+    keep = np.ones(m, dtype=bool)
+    if config.start_policy == "drop":
+        keep &= rows >= config.n_obs - 1
+        earliest = action_ns[np.maximum(rows - config.n_obs + 1, 0)] - config.window_ns
+        for t in frame_ns.values():
+            keep &= earliest >= t[0]
+        if first_event_ns is not None:
+            keep &= earliest >= first_event_ns
+    obs_action = rows[keep]
+    history = np.maximum(obs_action[:, None] - lag[None, :], 0)
+    sample_idx: dict[str, NDArray[np.int64]] = {}
+    for s, t in frame_ns.items():
+        n = config.n_frames(s)
+        st = sample_times(action_ns[history.reshape(-1)], window_ns=config.window_ns, n=n)
+        idx = latest_at_or_before(t, st, before_first="repeat")
+        sample_idx[s] = idx.reshape(len(obs_action), config.n_obs, n)
+    return obs_action, history, sample_idx
+
+
 def index_episode(
     reader: EpisodeReader, config: WindowConfig, sensors: Sequence[str]
 ) -> EpisodeIndex:
@@ -215,9 +254,6 @@ def index_episode(
     acts = reader.read_actions()
     action_ns = np.asarray(acts.times, np.int64)
     actions = np.asarray(acts.delta, np.float32)
-    m = action_ns.shape[0]
-    rows = np.arange(m, dtype=np.int64)
-    lag = np.arange(config.n_obs - 1, -1, -1, dtype=np.int64)
     frame_ns: dict[str, NDArray[np.int64]] = {}
     frame_log: dict[str, NDArray[np.int64]] = {}
     for s in sensors:
@@ -241,24 +277,12 @@ def index_episode(
         event_hw = (int(info.height), int(info.width))
         first_event = int(reader.streams["evetac"].first_ns)
 
-    keep = np.ones(m, dtype=bool)
-    if config.start_policy == "drop":
-        keep &= rows >= config.n_obs - 1
-        earliest = action_ns[np.maximum(rows - config.n_obs + 1, 0)] - config.window_ns
-        for t in frame_ns.values():
-            keep &= earliest >= t[0]
-        if first_event is not None:
-            keep &= earliest >= first_event
-    obs_action = rows[keep]
-    history = np.maximum(obs_action[:, None] - lag[None, :], 0)
-    sample_idx: dict[str, NDArray[np.int64]] = {}
-    for s in sensors:
-        stream = config.stream_of(s)
-        if stream in frame_ns:
-            st = sample_times(action_ns[history.reshape(-1)], window_ns=config.window_ns,
-                              n=config.n_frames(s))  # fmt: skip
-            idx = latest_at_or_before(frame_ns[stream], st, before_first="repeat")
-            sample_idx[s] = idx.reshape(len(obs_action), config.n_obs, config.n_frames(s))
+    obs_action, history, sample_idx = plan_windows(
+        action_ns,
+        {s: frame_ns[config.stream_of(s)] for s in sensors if config.stream_of(s) in frame_ns},
+        first_event,
+        config,
+    )
     return EpisodeIndex(
         path=reader.path,
         obs_ns=action_ns[obs_action],
