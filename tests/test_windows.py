@@ -38,6 +38,7 @@ def write_episode(
     streams: tuple[str, ...] = ("wrist", "gelsight", "evetac", "evetac_frames"),
     start_ms: dict[str, int] | None = None,
     index: int = 0,
+    overwrite: bool = False,
 ) -> Episode:
     """Write a small episode: 15 Hz actions, 25 Hz wrist/GelSight whose frame k has grey value
     (k·7 + seed) mod 256, 1 ms Evetac packets, 200 Hz event frames; returns the written truth."""
@@ -60,7 +61,7 @@ def write_episode(
     frame_ns: dict[str, np.ndarray] = {}
     all_events = []
     end_ns = T0 + int(duration_s * 1e9)
-    with EpisodeWriter(path, info=info, sensors=sensors) as w:
+    with EpisodeWriter(path, info=info, sensors=sensors, overwrite=overwrite) as w:
         for i, t in enumerate(action_ns):
             w.write_action(int(t), actions[i])
             w.write_pose(int(t), position_m=(0.0, 0.0, 0.1), yaw_rad=0.0)
