@@ -190,3 +190,32 @@ def test_missing_sensor_error_or_skip(tmp_path: Path):
     os.makedirs(tmp_path / "empty")
     with pytest.raises(DataError, match="no episode files"):
         WindowDataset(tmp_path / "empty", cache_dir=tmp_path / "c")
+
+
+def test_cli_windows_json(data: Path, cache: Path):
+    import typer
+    from typer.testing import CliRunner
+
+    from mitas_cli.commands import windows as cmd
+
+    app = typer.Typer()
+    cmd.register(app)
+    app.command("noop")(lambda: None)  # a second command keeps "windows" as a sub-command
+    res = CliRunner().invoke(app, ["windows", str(data), "--json", "--cache-dir", str(cache)])
+    assert res.exit_code == 0, res.output
+    report = json.loads(res.stdout)
+    ds = WindowDataset(data, cache_dir=cache)
+    assert report["count"] == len(ds)
+    assert report["shapes"] == {
+        "wrist": [6, 128, 128],
+        "gelsight": [6, 120, 160],
+        "evetac": [1, 16, 120, 160],
+        "action": [16, 4],
+        "action_mask": [16],
+    }
+    assert NormStats.from_dict(report["stats"]).images.keys() == {"wrist", "gelsight", "evetac"}
+    assert report["params"]["window_ns"] == 60_000_000 and report["params"]["horizon"] == 16
+    assert report["params"]["sensors"] == ["wrist", "gelsight", "evetac"]
+    res = CliRunner().invoke(app, ["windows", str(data), "--sensors", "V+G", "--cache-dir",
+                                   str(cache)])  # fmt: skip
+    assert res.exit_code == 0 and "windows from 4 episode(s)" in res.stdout
