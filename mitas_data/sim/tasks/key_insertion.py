@@ -1,0 +1,246 @@
+"""Key in lock: align a key whose in-hand pose only GelSight sees with a lock the camera sees.
+
+The lock sits in a wall (normal -x) with a horizontal keyway, 0.25 mm clearance per side and a
+0.4 mm entry chamfer. Arriving outside the chamfer catches the rim (force rises, no progress, an
+impact burst in the events); a yaw error binds the blade against the keyway walls as it goes
+deeper (friction rises until the arm's push cannot overcome it); five spring pins click as the
+bitting slides past them. Success: tip depth >= 12 mm with key yaw error < 2 deg.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import trimesh
+
+from mitas_data.sim.meshes import key_mesh
+from mitas_data.sim.tasks.base import Polygon, Task, Tick, rot, wrap
+
+TIP_MM = 28.0  # tip along the key axis, from the key origin (shoulder)
+CLEARANCE_MM = 0.25  # per side, lateral and vertical
+CHAMFER_MM = 0.4
+ENTRY_YAW_RAD = math.radians(5.0)
+SUCCESS_DEPTH_MM = 12.0
+SUCCESS_YAW_RAD = math.radians(2.0)
+BIND_STIFFNESS = 10.0  # N per mm of blade-wall interference
+SLIDE_FRICTION = 0.5
+PIN_FORCE_N = 0.35  # spring pins' sliding resistance
+PIN_DEPTHS_MM = (2.5, 5.5, 8.5, 11.5, 14.5)
+PIN_KICK_MM_S = 110.0
+WALL_X_MM = 450.0
+
+
+def _circle(cx: float, cy: float, cz: float, r: float, n: int = 28) -> np.ndarray:
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.stack([np.full(n, cx), cy + r * np.cos(a), cz + r * np.sin(a)], axis=1)
+
+
+def _rect(x: float, y0: float, y1: float, z0: float, z1: float) -> np.ndarray:
+    return np.array([[x, y0, z0], [x, y1, z0], [x, y1, z1], [x, y0, z1]], float)
+
+
+class KeyInsertion(Task):
+    name = "key_insertion"
+    description = (
+        "insert a key into a lock; in-hand offset/yaw seen only by GelSight, rim catches and "
+        "pin clicks in the events"
+    )
+    max_steps = 150
+
+    def mesh(self) -> trimesh.Trimesh:
+        return key_mesh()
+
+    def outline(self) -> list[np.ndarray]:
+        a = np.linspace(0, 2 * np.pi, 20, endpoint=False)
+        bow = np.stack([-9.0 + 9.0 * np.cos(a), 9.0 * np.sin(a)], axis=1)
+        blade = np.array(
+            [[0.0, -3.5], [TIP_MM, -3.5], [TIP_MM + 1.0, 0.0], [TIP_MM, 3.5], [0.0, 3.5]]
+        )
+        return [bow, blade]
+
+    def reset(self, rng: np.random.Generator, in_hand: tuple[float, float, float] | None) -> None:
+        self.lock = (WALL_X_MM, float(rng.uniform(-30, 30)), float(rng.uniform(150, 200)))
+        if in_hand is None:
+            in_hand = (
+                4.0 + float(rng.uniform(-3, 3)),
+                float(rng.uniform(-1.0, 1.0)),
+                math.radians(float(rng.uniform(-12, 12))),
+            )
+        self.in_hand = self.in_hand0 = in_hand
+        self.shear, self.micro, self.force_n = (0.0, 0.0, 0.0), 0.0, 0.0
+        self.osc.q = self.osc.v = 0.0
+        self.mode = "free"  # free | caught | inserted
+        self.depth = 0.0
+        self.catches = 0
+        self.max_depth = 0.0
+        self.slipped_out = False
+        # start: tip 60-100 mm before the wall, offset from the lock
+        yaw = float(rng.uniform(-0.15, 0.15))
+        tx, ty = self._tip_offset(yaw, in_hand)
+        gap = float(rng.uniform(60, 100))
+        self.ee = (
+            WALL_X_MM - gap - tx,
+            self.lock[1] + float(rng.uniform(-25, 25)) - ty,
+            self.lock[2] + float(rng.uniform(-15, 15)),
+            yaw,
+        )
+        self._expert_phase = "align"
+        self._aim = (0.0, 0.0, 0.0)
+        self._attempt = 0
+        self._retreat_to = 0.0
+        self._stall = 0
+
+    # --- kinematics ----------------------------------------------------------------------------
+    @staticmethod
+    def _tip_offset(yaw: float, ih: tuple[float, float, float]) -> tuple[float, float]:
+        u, v, th = ih
+        return rot(yaw, u + TIP_MM * math.cos(th), v + TIP_MM * math.sin(th))
+
+    def errors(self, ee: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        """Rigid-tip depth, lateral, vertical (mm) and yaw (rad) errors w.r.t. the keyway."""
+        tx, ty = self._tip_offset(ee[3], self.in_hand)
+        return (
+            ee[0] + tx - self.lock[0],
+            ee[1] + ty - self.lock[1],
+            ee[2] - self.lock[2],
+            wrap(ee[3] + self.in_hand[2]),
+        )
+
+    def tick(self, cmd: tuple[float, float, float, float], rng: np.random.Generator) -> Tick:
+        g = self.grasp
+        k_eff = 1.0 / (1.0 / g.robot_stiffness_n_per_mm + 1.0 / g.shear_stiffness_n_per_mm)
+        d_cmd, ey, ez, eyaw = self.errors(cmd)
+        fx = fy = fz = 0.0
+        bind_torque = 0.0
+        entry = CLEARANCE_MM + CHAMFER_MM
+        aligned = abs(ey) <= entry and abs(ez) <= entry and abs(eyaw) <= ENTRY_YAW_RAD
+        if self.mode == "free" and d_cmd > 0.0:
+            speed = max(d_cmd, 0.0) / self.dt_s
+            self.osc.kick(-min(6.0 * speed, 400.0) - 60.0)  # impact
+            if aligned:
+                self.mode, self.depth = "inserted", 0.0
+            else:
+                self.mode = "caught"
+                self.catches += 1
+        if self.mode == "caught":
+            if d_cmd <= 0.0:
+                self.mode = "free"
+            elif aligned:
+                self.mode, self.depth = "inserted", 0.0
+                self.osc.kick(-150.0)  # drops into the keyway: a click
+            else:
+                fx = k_eff * d_cmd  # the rim stops the tip
+                vy = cmd[1] - self.ee[1]
+                fy = -SLIDE_FRICTION * fx * (1.0 if vy > 0 else -1.0) if abs(vy) > 1e-6 else 0.0
+        if self.mode == "inserted":
+            lat = max(abs(ey) - CLEARANCE_MM, 0.0)
+            ver = max(abs(ez) - CLEARANCE_MM, 0.0)
+            fy = -k_eff * lat * math.copysign(1.0, ey)
+            fz = -k_eff * ver * math.copysign(1.0, ez)
+            reach = min(max(self.depth, 0.0), TIP_MM)
+            bind = BIND_STIFFNESS * max(reach * abs(math.tan(eyaw)) - CLEARANCE_MM, 0.0)
+            resist = PIN_FORCE_N + SLIDE_FRICTION * (bind + abs(fy) + abs(fz))
+            prev = self.depth
+            if d_cmd >= prev:
+                new = max(prev, d_cmd - resist / k_eff)
+            else:
+                new = min(prev, d_cmd + resist / k_eff)
+            fx = k_eff * (d_cmd - new)
+            bind_torque = -math.copysign(bind * reach * 0.5, eyaw)
+            for p in PIN_DEPTHS_MM:
+                if (prev < p <= new) or (new < p <= prev):
+                    self.osc.kick(PIN_KICK_MM_S * (1.0 if new > prev else -1.0))
+            if new > prev:  # sliding friction excites the finger mode
+                self.osc.kick(float(rng.normal(0.0, 6.0)))
+            self.depth = new
+            self.max_depth = max(self.max_depth, new)
+            if new <= 0.0 and d_cmd <= 0.0:
+                self.mode, self.depth = "free", 0.0
+        # the wall pushes back on the object: -fx, -fy at the tip; the arm yields by F / k_robot
+        kr = g.robot_stiffness_n_per_mm
+        self.ee = (cmd[0] - fx / kr, cmd[1] - fy / kr, cmd[2] - fz / kr, cmd[3])
+        tx, ty = self._tip_offset(self.ee[3], self.in_hand)
+        load = self.apply_load(-fx, fy, self.ee[0] + tx, self.ee[1] + ty)
+        if bind_torque:
+            du, dv, dth = self.shear
+            self.shear = (du, dv, dth + bind_torque / g.rot_stiffness_nmm_per_rad)
+        self.incipient_slip(load, rng)
+        self.osc.step()
+        return self.state()
+
+    # --- outcome -------------------------------------------------------------------------------
+    def success(self) -> bool:
+        return (
+            self.mode == "inserted"
+            and self.depth >= SUCCESS_DEPTH_MM
+            and abs(self.errors(self.ee)[3]) < SUCCESS_YAW_RAD
+        )
+
+    def metrics(self) -> dict[str, str]:
+        return {
+            "inserted_depth_mm": f"{self.depth:.2f}",
+            "max_depth_mm": f"{self.max_depth:.2f}",
+            "yaw_error_deg": f"{math.degrees(self.errors(self.ee)[3]):.2f}",
+            "rim_catches": str(self.catches),
+            "in_hand_u_mm": f"{self.in_hand0[0]:.3f}",
+            "in_hand_v_mm": f"{self.in_hand0[1]:.3f}",
+            "in_hand_yaw_deg": f"{math.degrees(self.in_hand0[2]):.3f}",
+        }
+
+    def polygons(self) -> list[Polygon]:
+        x, y, z = self.lock
+        return [
+            (_rect(x, y - 22, y + 22, z - 35, z + 30), (150, 150, 158)),  # escutcheon plate
+            (_circle(x - 2.0, y, z, 11.0), (190, 160, 70)),  # brass cylinder face
+            (_circle(x - 2.2, y, z, 8.0), (170, 140, 60)),
+            (_rect(x - 2.4, y - 3.9, y + 3.9, z - 1.25, z + 1.25), (25, 22, 20)),  # keyway
+            (_circle(x - 0.5, y, z - 25, 2.5, 10), (90, 90, 95)),  # screw
+            (_circle(x - 0.5, y, z + 22, 2.5, 10), (90, 90, 95)),
+        ]
+
+    # --- privileged expert ---------------------------------------------------------------------
+    def expert(self, rng: np.random.Generator, *, know_in_hand: bool) -> np.ndarray:
+        ih = self.in_hand if know_in_hand else (4.0, 0.0, 0.0)
+        lx, ly, lz = self.lock
+        yaw_goal = -ih[2] + self._aim[2]
+        tx, ty = self._tip_offset(yaw_goal, ih)
+        lateral = ly + self._aim[0] - ty
+        height = lz + self._aim[1]
+        phase = self._expert_phase
+        if phase == "align":
+            if self._attempt == 0 and self._aim == (0.0, 0.0, 0.0):
+                self._new_aim(rng, first=True)
+            goal = (lx - 10.0 - tx, lateral, height, yaw_goal)
+            a = self.ee_action(goal, gain=0.6, lim_mm=9.0, lim_rad=0.09)
+            err = np.abs([goal[0] - self.ee[0], goal[1] - self.ee[1], goal[2] - self.ee[2]])
+            if err.max() < 0.12 and abs(wrap(goal[3] - self.ee[3])) < math.radians(0.3):
+                self._expert_phase = "insert"
+            return a
+        if phase == "insert":
+            goal = (self.ee[0] + 0.7, lateral, height, yaw_goal)
+            a = self.ee_action(goal, gain=1.0, lim_mm=0.9, lim_rad=0.02)
+            progress = self.mode == "inserted" and self.depth > self.max_depth - 0.05
+            self._stall = 0 if (progress or self.mode == "free") else self._stall + 1
+            if self.mode == "caught" or self._stall > 4:
+                self._expert_phase = "back_off"
+                self._retreat_to = self.ee[0] - 4.0 - max(self.depth, 0.0)
+            return a
+        # back off, then re-align with a fresh (better) aim
+        goal = (self._retreat_to, self.ee[1], self.ee[2], self.ee[3])
+        a = self.ee_action(goal, gain=0.8, lim_mm=2.0, lim_rad=0.02)
+        if self.ee[0] <= self._retreat_to + 0.2:
+            self._attempt += 1
+            self._new_aim(rng, first=False)
+            self._expert_phase = "align"
+            self._stall = 0
+        return a
+
+    def _new_aim(self, rng: np.random.Generator, *, first: bool) -> None:
+        """The expert's aiming error: a human-like first try, then a careful correction."""
+        s_mm, s_rad = (0.35, math.radians(0.6)) if first else (0.12, math.radians(0.25))
+        self._aim = (
+            float(rng.normal(0, s_mm)),
+            float(rng.normal(0, s_mm * 0.6)),
+            float(rng.normal(0, s_rad)),
+        )

@@ -1,0 +1,218 @@
+"""Board wiping: press a felt eraser, held with a random in-hand tilt, along a marked line.
+
+The whiteboard is a wall (normal -x). The felt face (50 x 30 mm, 2 N/mm) compresses; a point of
+the line is wiped when the face passes over it with local compression >= 1.25 mm (too little
+force leaves the mark). The board's friction and an uncorrected tilt (edge loading) put a torque
+on the grasp: past 60 % of its friction limit the grasp micro-slips (event bursts, no visible
+pose change), past 100 % it slips (the imprint rotates), past 20 deg the eraser is lost.
+Success: >= 90 % of the line wiped without the eraser slipping out.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import trimesh
+
+from mitas_data.sim.meshes import eraser_mesh
+from mitas_data.sim.tasks.base import Polygon, Task, Tick, rot, wrap
+
+FACE_X_MM = 48.0  # felt face along the object axis
+FACE_W_MM = 50.0
+FACE_H_MM = 30.0
+FELT_N_PER_MM = 2.0  # whole face, uniform compression
+WIPE_COMPRESSION_MM = 1.25
+BOARD_FRICTION = 0.3
+LINE_LEN_MM = 120.0
+LINE_BINS = 240
+SLIP_OUT_RAD = math.radians(20.0)
+SUCCESS_COVERAGE = 0.9
+BOARD_X_MM = 450.0
+TARGET_FORCE_N = 5.0
+
+
+def _contact(c0: float, a: float) -> tuple[float, float, float, float]:
+    """Felt contact for centre compression ``c0`` mm and face slope ``a`` (compression = c0 - a s).
+
+    Returns (force N, moment N mm about the face centre along the face, s_lo, s_hi) where
+    [s_lo, s_hi] is the span (mm along the face) compressed beyond the wiping threshold.
+    """
+    h = FACE_W_MM / 2
+    kp = FELT_N_PER_MM / FACE_W_MM
+
+    def span(thr: float) -> tuple[float, float]:
+        if abs(a) < 1e-9:
+            return (-h, h) if c0 > thr else (0.0, 0.0)
+        edge = (c0 - thr) / a
+        lo, hi = (-h, min(h, edge)) if a > 0 else (max(-h, edge), h)
+        return (lo, hi) if hi > lo else (0.0, 0.0)
+
+    lo, hi = span(0.0)
+    f = kp * ((c0 * hi - a * hi * hi / 2) - (c0 * lo - a * lo * lo / 2))
+    m = kp * ((c0 * hi * hi / 2 - a * hi**3 / 3) - (c0 * lo * lo / 2 - a * lo**3 / 3))
+    wlo, whi = span(WIPE_COMPRESSION_MM)
+    return f, m, wlo, whi
+
+
+class Wiping(Task):
+    name = "wiping"
+    description = (
+        "wipe a marked line on a whiteboard with an eraser held at a random in-hand tilt; keep "
+        "the force in band, slip shows in the events first"
+    )
+    max_steps = 150
+
+    def mesh(self) -> trimesh.Trimesh:
+        return eraser_mesh()
+
+    def outline(self) -> list[np.ndarray]:
+        handle = np.array([[-12.0, -6.0], [22.0, -6.0], [22.0, 6.0], [-12.0, 6.0]])
+        block = np.array([[22.0, -25.0], [FACE_X_MM, -25.0], [FACE_X_MM, 25.0], [22.0, 25.0]])
+        return [handle, block]
+
+    def reset(self, rng: np.random.Generator, in_hand: tuple[float, float, float] | None) -> None:
+        self.line = (BOARD_X_MM, float(rng.uniform(-40, -10)), float(rng.uniform(140, 200)))
+        if in_hand is None:
+            tilt = math.radians(float(rng.uniform(3, 12))) * (1 if rng.random() < 0.5 else -1)
+            in_hand = (float(rng.uniform(-3, 3)), float(rng.uniform(-0.5, 0.5)), tilt)
+        self.in_hand = self.in_hand0 = in_hand
+        self.shear, self.micro, self.force_n = (0.0, 0.0, 0.0), 0.0, 0.0
+        self.osc.q = self.osc.v = 0.0
+        self.wiped = np.zeros(LINE_BINS, bool)
+        self.slipped_out = False
+        self.max_force = 0.0
+        self.slip_rad = 0.0
+        yaw = float(rng.uniform(-0.12, 0.12))
+        fx, fy = self._face_offset(yaw, in_hand)
+        self.ee = (
+            BOARD_X_MM - float(rng.uniform(50, 90)) - fx,
+            self.line[1] + float(rng.uniform(-30, 10)) - fy,
+            self.line[2] + float(rng.uniform(-15, 15)),
+            yaw,
+        )
+        self._expert_phase = "approach"
+
+    @staticmethod
+    def _face_offset(yaw: float, ih: tuple[float, float, float]) -> tuple[float, float]:
+        u, v, th = ih
+        return rot(yaw, u + FACE_X_MM * math.cos(th), v + FACE_X_MM * math.sin(th))
+
+    def tick(self, cmd: tuple[float, float, float, float], rng: np.random.Generator) -> Tick:
+        prev_y = self.ee[1]
+        self.ee = cmd  # the felt is far softer than the arm: the EE tracks its command
+        ox, oy, oyaw = self.object_pose(cmd)
+        cx, cy = ox + FACE_X_MM * math.cos(oyaw), oy + FACE_X_MM * math.sin(oyaw)
+        c0 = cx - BOARD_X_MM
+        a = math.sin(oyaw)  # compression(s) = c0 - s sin(yaw) along the face
+        f, m, wlo, whi = _contact(c0, a) if c0 + FACE_W_MM / 2 * abs(a) > 0 else (0, 0, 0, 0)
+        fx = fy = 0.0
+        px, py = cx, cy
+        if f > 0:
+            s_c = m / f  # centroid along the face
+            px, py = cx - s_c * math.sin(oyaw), cy + s_c * math.cos(oyaw)
+            vy = (cmd[1] - prev_y) / self.dt_s
+            fx = -f
+            if abs(vy) > 1.0:
+                fy = -BOARD_FRICTION * f * math.copysign(1.0, vy)
+                self.osc.kick(float(rng.normal(0.0, 4.0 * f)) * min(abs(vy) / 40.0, 2.0))
+            if abs(cmd[2] - self.line[2]) < FACE_H_MM / 2 - 3.0 and whi > wlo:
+                y0, y1 = sorted((cy + wlo * math.cos(oyaw), cy + whi * math.cos(oyaw)))
+                b0 = math.ceil((y0 - self.line[1]) / LINE_LEN_MM * LINE_BINS)
+                b1 = math.floor((y1 - self.line[1]) / LINE_LEN_MM * LINE_BINS)
+                if b1 >= b0:
+                    self.wiped[max(b0, 0) : max(min(b1 + 1, LINE_BINS), 0)] = True
+        if self.force_n == 0.0 and f > 0:
+            self.osc.kick(-80.0)  # touch-down
+        load = self.apply_load(fx, fy, px, py)
+        self.max_force = max(self.max_force, f)
+        if load > 1.0:  # gross rotational slip: the grasp yields until it holds again
+            du, dv, dth = self.shear
+            excess = dth * (1.0 - 0.85 / load)
+            u, v, th = self.in_hand
+            self.in_hand = (u, v, th + excess)
+            self.shear = (du, dv, dth - excess)
+            self.slip_rad = abs(wrap(self.in_hand[2] - self.in_hand0[2]))
+            self.osc.kick(float(rng.normal(0.0, 300.0)))
+            self.micro += float(rng.normal(0.0, 0.08))
+            if self.slip_rad > SLIP_OUT_RAD:
+                self.slipped_out = True
+        self.incipient_slip(load, rng)
+        self.osc.step()
+        return self.state()
+
+    def coverage(self) -> float:
+        return float(self.wiped.mean())
+
+    def success(self) -> bool:
+        return not self.slipped_out and self.coverage() >= SUCCESS_COVERAGE
+
+    def metrics(self) -> dict[str, str]:
+        return {
+            "coverage": f"{self.coverage():.3f}",
+            "max_force_n": f"{self.max_force:.2f}",
+            "in_hand_slip_deg": f"{math.degrees(self.slip_rad):.2f}",
+            "slipped_out": "true" if self.slipped_out else "false",
+            "in_hand_u_mm": f"{self.in_hand0[0]:.3f}",
+            "in_hand_tilt_deg": f"{math.degrees(self.in_hand0[2]):.3f}",
+        }
+
+    def polygons(self) -> list[Polygon]:
+        x, y0, z = self.line
+        board = np.array(
+            [
+                [x + 1, y0 - 60, z - 70],
+                [x + 1, y0 + 180, z - 70],
+                [x + 1, y0 + 180, z + 70],
+                [x + 1, y0 - 60, z + 70],
+            ],
+            float,
+        )
+        inner = board.copy()
+        inner[:, 0] = x + 0.5
+        inner[:, 1] += np.array([4, -4, -4, 4])
+        inner[:, 2] += np.array([4, 4, -4, -4])
+        polys: list[Polygon] = [(board, (160, 160, 165)), (inner, (235, 235, 232))]
+        edges = np.flatnonzero(np.diff(np.r_[0, (~self.wiped).astype(np.int8), 0]))
+        step = LINE_LEN_MM / LINE_BINS
+        for b0, b1 in zip(edges[::2], edges[1::2], strict=True):  # unwiped runs of the line
+            ya, yb = y0 + b0 * step, y0 + b1 * step
+            seg = np.array([[x, ya, z - 3], [x, yb, z - 3], [x, yb, z + 3], [x, ya, z + 3]])
+            polys.append((seg, (30, 60, 160)))
+        return polys
+
+    # --- privileged expert ---------------------------------------------------------------------
+    def expert(self, rng: np.random.Generator, *, know_in_hand: bool) -> np.ndarray:
+        ih = self.in_hand if know_in_hand else (0.0, 0.0, 0.0)
+        x, y0, z = self.line
+        yaw_goal = -ih[2]
+        fx, fy = self._face_offset(yaw_goal, ih)
+        # centre compression giving the target force, the grasp's elastic give included
+        comp = TARGET_FORCE_N / FELT_N_PER_MM
+        comp += TARGET_FORCE_N / self.grasp.shear_stiffness_n_per_mm
+        press_x = x + comp - fx
+        phase = self._expert_phase
+        if phase == "approach":
+            goal = (x - 8.0 - fx, y0 - 12.0 - fy, z, yaw_goal)
+            a = self.ee_action(goal, gain=0.6, lim_mm=9.0, lim_rad=0.09)
+            if (
+                max(abs(goal[0] - self.ee[0]), abs(goal[1] - self.ee[1]), abs(goal[2] - self.ee[2]))
+                < 0.5
+                and abs(wrap(goal[3] - self.ee[3])) < 0.01
+            ):
+                self._expert_phase = "press"
+            return a
+        if phase == "press":
+            goal = (press_x, y0 - 12.0 - fy, z, yaw_goal)
+            a = self.ee_action(goal, gain=0.7, lim_mm=1.5, lim_rad=0.02)
+            if abs(goal[0] - self.ee[0]) < 0.1:
+                self._expert_phase = "sweep"
+            return a
+        if phase == "sweep":
+            end = y0 + LINE_LEN_MM + 12.0 - fy
+            goal = (press_x, min(self.ee[1] + 3.0, end), z, yaw_goal)
+            if self.ee[1] >= end - 0.1:
+                self._expert_phase = "retract"
+            return self.ee_action(goal, gain=1.0, lim_mm=3.0, lim_rad=0.02)
+        goal = (x - 30.0 - fx, self.ee[1], z, self.ee[3])
+        return self.ee_action(goal, gain=0.6, lim_mm=6.0, lim_rad=0.02)
