@@ -13,6 +13,7 @@ the others cannot (see ``docs/sim`` and the design note SIM.md).
 
 from mitas_data.sim.config import SIM_EPOCH_NS, SimConfig
 from mitas_data.sim.env import STREAM_NAMES, SimEnv, StepResult, make_env
+from mitas_data.sim.record import RecordResult, episode_seed, record_sim, record_sim_episode
 from mitas_data.sim.tasks import DEFAULT_TASK, TASKS, task_descriptions
 
 __all__ = [
@@ -20,9 +21,13 @@ __all__ = [
     "SIM_EPOCH_NS",
     "STREAM_NAMES",
     "TASKS",
+    "RecordResult",
     "SimConfig",
     "SimEnv",
     "StepResult",
+    "episode_seed",
     "make_env",
+    "record_sim",
+    "record_sim_episode",
     "task_descriptions",
 ]

@@ -1,0 +1,253 @@
+"""Record expert episodes of the simulated rig into episode files (``mitas record --rig sim``).
+
+Per-episode seeds derive from ``(seed, episode_index)``, and every time stamp from the sim's fixed
+epoch, so the same arguments give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo
+from mitas_data.errors import EpisodeWriteError, SimError
+from mitas_data.sim.config import SimConfig
+from mitas_data.sim.env import Samples, SimEnv, make_env
+from mitas_data.sim.tasks import DEFAULT_TASK, TASKS
+
+
+@dataclass(frozen=True, slots=True)
+class RecordResult:
+    """One recorded episode."""
+
+    path: Path
+    task: str
+    episode_index: int
+    seed: int  # the episode's own seed (derived from the dataset seed and the index)
+    success: bool
+    steps: int  # control steps (1/15 s each)
+    duration_s: float
+    size_bytes: int
+    counts: dict[str, int] = field(default_factory=dict)  # messages per stream
+    events: int = 0  # raw Evetac events
+    metrics: dict[str, str] = field(default_factory=dict)
+
+
+#: ``progress(done, total, result)`` after each episode.
+ProgressFn = Callable[[int, int, RecordResult], None]
+
+
+def episode_file_name(index: int) -> str:
+    """``episode_000000.mcap`` ..."""
+    return f"episode_{index:06d}.mcap"
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """Deterministic per-episode seed from the dataset ``seed`` and the episode ``index``."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint32)[0])
+
+
+def sensor_infos(config: SimConfig) -> dict[str, SensorInfo]:
+    """The ``mitas.sensors`` record of the simulated rig (resolutions are the sim's own)."""
+    c = config
+    rate = float(c.clock.control_rate_hz)
+    return {
+        "wrist": SensorInfo(
+            "sim-rgb (wrist)",
+            "sim",
+            c.wrist.width,
+            c.wrist.height,
+            1000.0 / c.clock.wrist_period_ms,
+        ),
+        "gelsight": SensorInfo(
+            "GelSight Mini (sim)",
+            "sim",
+            c.gelsight.width,
+            c.gelsight.height,
+            1000.0 / c.clock.gelsight_period_ms,
+        ),
+        "evetac": SensorInfo(
+            "Evetac DVXplorer Mini (sim)",
+            "sim",
+            c.evetac.width,
+            c.evetac.height,
+            1e9 / c.clock.tick_ns,
+        ),
+        "evetac_frames": SensorInfo(
+            "Evetac DVXplorer Mini (sim)",
+            "sim",
+            c.evetac.width,
+            c.evetac.height,
+            1000.0 / c.clock.event_frame_period_ms,
+        ),
+        "ee_pose": SensorInfo("sim-4dof", "sim", 0, 0, rate),
+        "action": SensorInfo("expert:sim", "sim", 0, 0, rate),
+        "gripper": SensorInfo("sim-parallel-gripper", "sim", 0, 0, rate),
+    }
+
+
+def calibration(config: SimConfig) -> dict[str, str]:
+    """The ``mitas.calibration`` record: the sensor-model constants a user may need."""
+    g, e = config.gelsight, config.evetac
+    return {
+        "gelsight.mm_per_px": f"{g.mm_per_px}",
+        "gelsight.exposure_ms": f"{config.clock.gelsight_exposure_ms}",
+        "evetac.mm_per_px": f"{e.mm_per_px}",
+        "evetac.contrast_threshold": f"{e.contrast_threshold}",
+        "evetac.refractory_ns": f"{e.refractory_ns}",
+        "evetac.noise_rate_hz": f"{e.noise_rate_hz}",
+        "evetac.frame_step": f"{e.frame_step}",
+        "evetac.dots": f"{e.dots_x * e.dots_y}",
+    }
+
+
+def write_samples(w: EpisodeWriter, samples: Samples) -> int:
+    """Write one step's samples; returns the number of raw events written."""
+    n_events = 0
+    for t, img in samples["wrist"]:
+        w.write_image("wrist", t, img)
+    for t, img in samples["gelsight"]:
+        w.write_image("gelsight", t, img)
+    for t, ev in samples["evetac"]:
+        w.write_events(t, ev)
+        n_events += len(ev)
+    for t, img in samples["evetac_frames"]:
+        w.write_image("evetac_frames", t, img)
+    for t, p in samples["ee_pose"]:
+        w.write_pose(t, position_m=p[:3], yaw_rad=float(p[3]))
+    for t, g in samples["gripper"]:
+        w.write_gripper(t, width_m=float(g[0]), force_n=float(g[1]))
+    for t, a in samples["action"]:
+        w.write_action(t, a)
+    return n_events
+
+
+def _run_episode(env: SimEnv, w: EpisodeWriter | None, seed: int) -> tuple[bool, int, int]:
+    """Reset ``env`` with ``seed`` and run the expert to the end, writing to ``w`` if given."""
+    first = env.reset(seed=seed)
+    n_events = 0
+    if w is not None:
+        n_events += write_samples(w, first.samples)
+        w.add_reference("gelsight", env.gelsight_reference())
+        w.add_reference("evetac", env.evetac_reference())
+    steps = 0
+    while True:
+        r = env.step(env.expert_action())
+        steps += 1
+        if w is not None:
+            n_events += write_samples(w, r.samples)
+        else:
+            n_events += sum(len(ev) for _, ev in r.samples["evetac"])
+        if r.done:
+            return r.success, steps, n_events
+
+
+def record_sim_episode(
+    path: str | os.PathLike[str],
+    *,
+    task: str = DEFAULT_TASK,
+    seed: int,
+    episode_index: int = 0,
+    overwrite: bool = False,
+    config: SimConfig | None = None,
+    env: SimEnv | None = None,
+) -> RecordResult:
+    """Record one expert episode of ``task`` to ``path``; ``seed`` is the dataset seed."""
+    if task not in TASKS:
+        raise SimError(f"unknown task {task!r}", hint=f"choose one of: {', '.join(TASKS)}")
+    cfg = config or (env.config if env is not None else SimConfig())
+    env = env if env is not None else make_env(task, seed=seed, config=cfg)
+    ep_seed = episode_seed(seed, episode_index)
+    info = EpisodeInfo(
+        task=task,
+        episode_index=episode_index,
+        operator="expert:sim",
+        robot="sim-4dof",
+        rig="sim",
+        control_rate_hz=float(cfg.clock.control_rate_hz),
+        extra={"seed": str(ep_seed), "dataset_seed": str(seed)},
+    )
+    with EpisodeWriter(
+        path,
+        info=info,
+        sensors=sensor_infos(cfg),
+        calibration=calibration(cfg),
+        overwrite=overwrite,
+    ) as w:
+        success, steps, n_events = _run_episode(env, w, ep_seed)
+        metrics = env.metrics()
+        w.set_outcome(success=success, extra={**metrics, "steps": str(steps)})
+        counts = dict(w.counts)
+    out = Path(path)
+    return RecordResult(
+        path=out,
+        task=task,
+        episode_index=episode_index,
+        seed=ep_seed,
+        success=success,
+        steps=steps,
+        duration_s=steps / cfg.clock.control_rate_hz,
+        size_bytes=out.stat().st_size,
+        counts=counts,
+        events=n_events,
+        metrics=metrics,
+    )
+
+
+def record_sim(
+    out_dir: str | os.PathLike[str],
+    *,
+    task: str = DEFAULT_TASK,
+    episodes: int,
+    seed: int = 0,
+    overwrite: bool = False,
+    progress: ProgressFn | None = None,
+    config: SimConfig | None = None,
+) -> list[RecordResult]:
+    """Record ``episodes`` expert episodes into ``out_dir/episode_000000.mcap`` ...
+
+    Refuses to start (before writing anything) if any target exists and ``overwrite`` is off.
+    """
+    if task not in TASKS:
+        raise SimError(f"unknown task {task!r}", hint=f"choose one of: {', '.join(TASKS)}")
+    if episodes < 1:
+        raise SimError(f"episodes must be >= 1, got {episodes}")
+    root = Path(out_dir)
+    targets = [root / episode_file_name(i) for i in range(episodes)]
+    if not overwrite:
+        for p in targets:
+            if p.exists():
+                raise EpisodeWriteError(
+                    "episode exists", path=p, hint="pass --overwrite to replace it"
+                )
+    env = make_env(task, seed=seed, config=config)
+    results = []
+    for i, p in enumerate(targets):
+        r = record_sim_episode(
+            p, task=task, seed=seed, episode_index=i, overwrite=overwrite, env=env
+        )
+        results.append(r)
+        if progress is not None:
+            progress(i + 1, episodes, r)
+    return results
+
+
+def run_expert(
+    task: str, *, seed: int, know_in_hand: bool = True, config: SimConfig | None = None
+) -> tuple[bool, int]:
+    """Run the expert once without writing (``know_in_hand=False``: the GelSight-blind replay).
+
+    Returns (success, steps).
+    """
+    env = make_env(task, seed=seed, config=config)
+    env.reset(seed=seed)
+    steps = 0
+    while True:
+        r = env.step(env.expert_action(know_in_hand=know_in_hand))
+        steps += 1
+        if r.done:
+            return r.success, steps
