@@ -1,0 +1,487 @@
+"""Training runs: the paper's recipe as a library function (``mitas train`` wraps it).
+
+Recipe (paper, "Training details"): Adam with betas (0.95, 0.999) and weight decay 1e-6, learning
+rate 1e-4 for the policy head and 1e-5 for the perception encoder, cosine decay after a linear
+warm-up, gradient-norm clipping at 1.0, batch 64. Validation loss on held-out episodes every
+``val_every`` steps. Everything random is a function of ``(seed, step)`` (see
+:mod:`mitas_data.sampling`), so ``resume`` continues exactly, and under ``torchrun`` each rank
+reads its shard of the same global batches (DDP, gloo on CPU, nccl on GPU).
+
+A run folder holds ``config.json`` (the resolved configuration), ``metrics.jsonl`` (one JSON
+object per step and per validation), ``stats.json`` (normalisation statistics) and
+``checkpoints/`` (:mod:`mitas_data.checkpoint`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from .checkpoint import (
+    latest_checkpoint,
+    load_checkpoint,
+    optimizer_from_tensors,
+    optimizer_to_tensors,
+    save_checkpoint,
+)
+from .errors import CheckpointError, ConfigError, UsageError
+from .model import MitasPolicy, ModelConfig, build_model, preset
+from .sampling import StepBatchSampler
+from .stats import NormStats
+from .windows import WindowConfig
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.jsonl"
+STATS_FILE = "stats.json"
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class TrainConfig:
+    """Every option of a training run (also the keys of ``--config FILE.toml``)."""
+
+    model: str = "mitas"  # mitas | sparsh-x | vit | vit-cnn
+    preset: str = "tiny"  # tiny (CPU-sized widths) | paper (the paper's sizes)
+    sensors: str = "V+G+E"  # deployed sensor subset: V, V+G, V+E, V+G+E
+    cotrain: bool = False  # train with Evetac on half of each batch, deploy without it
+    steps: int = 2000  # optimiser steps
+    batch_size: int = 64  # global batch (split across DDP ranks)
+    lr_policy: float = 1e-4  # DiT head learning rate
+    lr_encoder: float = 1e-5  # perception encoder learning rate
+    betas: tuple[float, float] = (0.95, 0.999)  # Adam betas
+    weight_decay: float = 1e-6  # Adam (L2) weight decay
+    grad_clip: float = 1.0  # max global gradient norm
+    warmup_steps: int = 50  # linear warm-up before the cosine decay
+    val_fraction: float = 0.1  # share of episodes held out for validation
+    val_every: int = 200  # steps between validation losses (0: only at the end)
+    val_batches: int = 4  # batches per validation
+    checkpoint_every: int = 500  # steps between checkpoints (always one at the end)
+    keep_checkpoints: int = 3  # newest checkpoints kept
+    num_workers: int = 0  # DataLoader worker processes
+    seed: int = 0  # seeds the split, the batch order, noise and initialisation
+    window: dict[str, Any] = field(default_factory=dict)  # WindowConfig overrides
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "val_batches"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
+        for name in ("lr_policy", "lr_encoder", "grad_clip"):
+            if not float(getattr(self, name)) > 0:
+                raise ConfigError(f"must be > 0, got {getattr(self, name)}", field=name)
+        if not 0 <= self.val_fraction < 1:
+            raise ConfigError(f"must be in [0, 1), got {self.val_fraction}", field="val_fraction")
+        if self.preset not in ("tiny", "paper"):
+            raise ConfigError(f"must be 'tiny' or 'paper', got {self.preset!r}", field="preset")
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        self.model_config()  # validates model, sensors and co-training
+        self.window_config()
+
+    def model_config(self) -> ModelConfig:
+        """The architecture this run trains."""
+        if self.preset == "tiny":
+            return tiny_model(self.model, sensors=self.sensors, cotrain=self.cotrain)
+        return preset(self.model, sensors=self.sensors, cotrain=self.cotrain)
+
+    def window_config(self) -> WindowConfig:
+        return WindowConfig.from_dict(self.window)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["betas"] = list(self.betas)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(f"unknown training option(s) {', '.join(unknown)}")
+        kw: dict[str, Any] = {k: tuple(v) if k == "betas" else v for k, v in d.items()}
+        return cls(**kw)
+
+    @classmethod
+    def from_toml(cls, path: Path, **overrides: Any) -> TrainConfig:
+        """Options from a TOML file, then ``overrides`` (command-line values) on top."""
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError as err:
+            raise ConfigError("no such config file", path=path) from err
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"not valid TOML: {err}", path=path) from err
+        return cls.from_dict({**data, **overrides})
+
+
+def tiny_model(model: str, *, sensors: str, cotrain: bool) -> ModelConfig:
+    """CPU-sized version of any model: the ``tiny`` preset's widths on that architecture."""
+    small = preset("tiny", sensors="V" if model in ("vit", "vit-cnn") else sensors, cotrain=cotrain)
+    if model == "mitas":
+        return small
+    return replace(
+        preset(model, sensors=sensors, cotrain=cotrain),
+        dim=small.dim,
+        heads=small.heads,
+        depth=small.depth,
+        time_dim=small.time_dim,
+        time_hidden=small.time_hidden,
+        stem_widths=small.stem_widths,
+        fusion_depth=small.fusion_depth,
+        sparsh_uni_depth=2,
+        sparsh_fusion_depth=1,
+        sparsh_mlp_hidden=128,
+        sparsh_evetac_width=64,
+        vit_depth=2,
+        vit_mlp_hidden=128,
+    )
+
+
+# --- the pieces of a run -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Dist:
+    """This process's place in a torchrun job (rank 0 of 1 without torchrun)."""
+
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    @classmethod
+    def from_env(cls) -> Dist:
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        return cls(int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def prepare_run(out: Path, config: TrainConfig, *, resume: bool, force: bool) -> None:
+    """Refuse to clobber a run; on resume, the saved configuration must equal ``config``."""
+    cfg_path = out / CONFIG_FILE
+    if cfg_path.exists():
+        if resume:
+            saved = json.loads(cfg_path.read_text())
+            if saved != config.to_dict():
+                diff = sorted(k for k in saved if saved.get(k) != config.to_dict().get(k))
+                raise UsageError(
+                    f"--resume with other options than the run's ({', '.join(diff)})", path=out
+                )
+            return
+        if not force:
+            raise UsageError(
+                "folder already holds a run",
+                path=out,
+                hint="pass --resume to continue or --force to start over",
+            )
+        shutil.rmtree(out / "checkpoints", ignore_errors=True)
+        (out / METRICS_FILE).unlink(missing_ok=True)
+    elif resume:
+        raise UsageError("nothing to resume: the folder holds no run", path=out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = cfg_path.with_name(CONFIG_FILE + ".tmp")
+    tmp.write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
+    os.replace(tmp, cfg_path)
+
+
+def make_optimizer(model: MitasPolicy, config: TrainConfig) -> torch.optim.Adam:
+    """Adam over two groups: encoder at ``lr_encoder``, head at ``lr_policy``."""
+    groups = model.parameter_groups()
+    return torch.optim.Adam(
+        [
+            {"params": groups["encoder"], "lr": config.lr_encoder, "name": "encoder"},
+            {"params": groups["head"], "lr": config.lr_policy, "name": "head"},
+        ],
+        betas=config.betas,
+        weight_decay=config.weight_decay,
+    )
+
+
+def lr_factor(step: int, *, steps: int, warmup: int) -> float:
+    """Learning-rate multiplier at ``step``: linear warm-up, then cosine decay to 0."""
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, steps - warmup)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def set_lr(opt: torch.optim.Optimizer, config: TrainConfig, step: int) -> None:
+    f = lr_factor(step, steps=config.steps, warmup=config.warmup_steps)
+    for group in opt.param_groups:
+        base = config.lr_encoder if group["name"] == "encoder" else config.lr_policy
+        group["lr"] = base * f
+
+
+def step_generator(seed: int, step: int, salt: int = 0) -> torch.Generator:
+    """The torch generator of one step: a pure function of (seed, step, salt)."""
+    mixed = np.random.SeedSequence([seed, step, salt]).generate_state(2, np.uint32)
+    return torch.Generator().manual_seed(int(mixed[0]) << 32 | int(mixed[1]))
+
+
+def to_model_batch(batch: Mapping[str, Any], device: torch.device) -> dict[str, torch.Tensor]:
+    return {
+        k: v.to(device) for k, v in batch.items() if isinstance(v, torch.Tensor) and k != "time_ns"
+    }
+
+
+# --- the run ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class StepMetrics:
+    """What one logged step reports."""
+
+    step: int
+    steps: int
+    loss: float
+    grad_norm: float
+    lr_policy: float
+    samples_per_s: float
+    val_loss: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class TrainResult:
+    """Where the run lies and how it ended."""
+
+    run: Path
+    checkpoint: Path
+    steps: int
+    final_loss: float
+    final_val_loss: float | None
+    parameters: dict[str, int]
+
+
+def _open_datasets(
+    data: list[Path], config: TrainConfig, mcfg: ModelConfig, stats: NormStats | None
+) -> tuple[Any, Any]:
+    from .dataset import WindowDataset
+
+    sensors = mcfg.model_sensors
+    common: dict[str, Any] = dict(
+        sensors=sensors,
+        config=config.window_config(),
+        val_fraction=config.val_fraction,
+        seed=config.seed,
+    )
+    train_ds = WindowDataset(data, split="train", stats=stats, **common)
+    val_ds = None
+    if config.val_fraction > 0:
+        val_ds = WindowDataset(data, split="val", stats=train_ds.stats, **common)
+    return train_ds, val_ds
+
+
+def _validate(model: nn.Module, ds: Any, config: TrainConfig, device: torch.device) -> float:
+    """Mean loss over ``val_batches`` fixed batches of the validation split (same every time)."""
+    policy = cast(
+        MitasPolicy,
+        model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model,
+    )
+    policy.eval()
+    sampler = StepBatchSampler(
+        n=len(ds),
+        batch_size=min(config.batch_size, len(ds)),
+        seed=config.seed + 1,
+        start=0,
+        steps=config.val_batches,
+    )
+    losses = []
+    with torch.no_grad():
+        for i, idx in enumerate(sampler):
+            batch = torch.utils.data.default_collate([ds[j] for j in idx])
+            losses.append(
+                float(
+                    policy.loss(
+                        to_model_batch(batch, device), generator=step_generator(config.seed, i, 1)
+                    )
+                )
+            )
+    policy.train()
+    return float(np.mean(losses))
+
+
+def train(
+    data: list[Path],
+    out: Path,
+    config: TrainConfig,
+    *,
+    resume: bool = False,
+    force: bool = False,
+    device: str = "cpu",
+    on_step: Callable[[StepMetrics], None] | None = None,
+) -> TrainResult:
+    """Train a policy on the episodes in ``data`` into the run folder ``out``."""
+    env = Dist.from_env()
+    dev = torch.device(device if env.world == 1 or device != "cuda" else f"cuda:{env.local_rank}")
+    if env.world > 1 and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
+    if env.main:
+        prepare_run(out, config, resume=resume, force=force)
+    if env.world > 1:
+        dist.barrier()
+    mcfg = config.model_config()
+    ckpt = load_checkpoint(out) if resume and latest_checkpoint(out) else None
+    stats = NormStats.from_dict(ckpt.meta["stats"]) if ckpt else None
+    train_ds, val_ds = _open_datasets(data, config, mcfg, stats)
+    torch.manual_seed(config.seed)
+    policy = build_model(mcfg).to(dev)
+    opt = make_optimizer(policy, config)
+    start = 0
+    if ckpt is not None:
+        _check_compatible(ckpt.meta, mcfg, out)
+        policy.load_state_dict(ckpt.model, strict=True)
+        optimizer_from_tensors(opt, ckpt.optimizer, ckpt.meta["optimizer"])
+        start = ckpt.step
+    if env.main:
+        train_ds.stats.save(out / STATS_FILE)
+    model: nn.Module = policy
+    if env.world > 1:
+        model = nn.parallel.DistributedDataParallel(
+            policy, device_ids=[dev.index] if dev.type == "cuda" else None
+        )
+    sampler = StepBatchSampler(
+        n=len(train_ds),
+        batch_size=config.batch_size,
+        seed=config.seed,
+        start=start,
+        steps=config.steps,
+        rank=env.rank,
+        world=env.world,
+    )
+    loader = torch.utils.data.DataLoader(
+        train_ds, batch_sampler=sampler, num_workers=config.num_workers, persistent_workers=False
+    )
+    meta = {
+        "train_config": config.to_dict(),
+        "model_config": _model_config_json(mcfg),
+        "sensors": list(mcfg.sensors),
+        "stats": train_ds.stats.to_dict(),
+        "data": {
+            "episodes": [str(p) for p in train_ds.episodes],
+            "fingerprint": _fingerprint(train_ds),
+        },
+        "windows": train_ds.describe(),
+    }
+    metrics = open(out / METRICS_FILE, "a") if env.main else None  # noqa: SIM115
+    loss_v, val_v, last_ckpt = float("nan"), None, latest_checkpoint(out)
+    tick = time.perf_counter()
+    try:
+        for step, batch in zip(range(start, config.steps), loader, strict=True):
+            set_lr(opt, config, step)
+            loss = policy_loss(
+                model,
+                to_model_batch(batch, dev),
+                step_generator(config.seed, step, 1000 + env.rank),
+            )
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            grad = float(nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip))
+            opt.step()
+            loss_v = float(loss.detach())
+            now = time.perf_counter()
+            record: dict[str, Any] = {
+                "step": step + 1,
+                "loss": loss_v,
+                "grad_norm": grad,
+                "lr_policy": opt.param_groups[1]["lr"],
+                "lr_encoder": opt.param_groups[0]["lr"],
+                "samples_per_s": config.batch_size / max(now - tick, 1e-9),
+            }
+            tick = now
+            done = step + 1
+            if val_ds is not None and (
+                (config.val_every and done % config.val_every == 0) or done == config.steps
+            ):
+                val_v = _validate(model, val_ds, config, dev)
+                record["val_loss"] = val_v
+            if metrics is not None:
+                metrics.write(json.dumps(record) + "\n")
+                metrics.flush()
+            if env.main and (done % config.checkpoint_every == 0 or done == config.steps):
+                tensors, scalars = optimizer_to_tensors(opt)
+                last_ckpt = save_checkpoint(
+                    out,
+                    step=done,
+                    model=policy.state_dict(),
+                    optimizer=tensors,
+                    meta={**meta, "optimizer": scalars, "loss": loss_v, "val_loss": val_v},
+                    keep=config.keep_checkpoints,
+                )
+            if on_step is not None and env.main:
+                on_step(
+                    StepMetrics(
+                        done,
+                        config.steps,
+                        loss_v,
+                        grad,
+                        record["lr_policy"],
+                        record["samples_per_s"],
+                        record.get("val_loss"),
+                    )
+                )
+    finally:
+        if metrics is not None:
+            metrics.close()
+    if env.world > 1:
+        dist.barrier()
+    if last_ckpt is None:
+        raise CheckpointError("run ended without a checkpoint", path=out)
+    return TrainResult(out, last_ckpt, config.steps, loss_v, val_v, policy.count_parameters())
+
+
+def policy_loss(
+    model: nn.Module, batch: Mapping[str, torch.Tensor], generator: torch.Generator
+) -> torch.Tensor:
+    """Forward through DDP when wrapped (so gradients are all-reduced), else directly."""
+    if isinstance(model, nn.parallel.DistributedDataParallel):
+        return model(batch, generator=generator)  # type: ignore[no-any-return]
+    return model.loss(batch, generator=generator)  # type: ignore[operator,no-any-return]
+
+
+def _model_config_json(mcfg: ModelConfig) -> dict[str, Any]:
+    d = asdict(mcfg)
+    d["sensors"] = list(mcfg.sensors)
+    d["stem_widths"] = {k: list(v) for k, v in mcfg.stem_widths.items()}
+    return d
+
+
+def model_config_from_json(d: Mapping[str, Any]) -> ModelConfig:
+    """Inverse of the ``model_config`` stored in checkpoints."""
+    kw = dict(d)
+    kw["sensors"] = tuple(kw["sensors"])
+    kw["stem_widths"] = {k: tuple(v) for k, v in kw["stem_widths"].items()}
+    try:
+        return ModelConfig(**kw)
+    except TypeError as err:
+        raise CheckpointError(f"checkpoint's model config does not fit this mitas: {err}") from err
+
+
+def _check_compatible(meta: Mapping[str, Any], mcfg: ModelConfig, path: Path) -> None:
+    saved = model_config_from_json(meta["model_config"])
+    if saved != mcfg:
+        raise CheckpointError(
+            f"checkpoint is for {saved.label()}, this run trains {mcfg.label()}", path=path
+        )
+
+
+def _fingerprint(ds: Any) -> str:
+    import hashlib
+
+    from .dataset import episode_fingerprint
+
+    h = hashlib.sha256()
+    for p in ds.episodes:
+        h.update(episode_fingerprint(Path(p)).encode())
+    h.update(json.dumps(ds.config.to_dict(), sort_keys=True).encode())
+    return h.hexdigest()[:20]

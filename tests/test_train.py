@@ -1,0 +1,126 @@
+"""Training runs: exact resume, safe checkpoints, refusals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from mitas_data.checkpoint import latest_checkpoint, load_checkpoint
+from mitas_data.errors import CheckpointError, ConfigError, UsageError
+from mitas_data.train import TrainConfig, train
+from tests.episode.conftest import write_synthetic
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("episodes")
+    for i in range(3):
+        write_synthetic(root / f"ep{i}.mcap", duration_s=2.0, seed=i)
+    return root
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MITAS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+CFG = TrainConfig(
+    steps=4, batch_size=4, val_every=2, checkpoint_every=2, val_fraction=0.34, warmup_steps=1
+)
+
+
+def losses(run: Path) -> list[float]:
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    return [r["loss"] for r in rows]
+
+
+class StopError(Exception):
+    pass
+
+
+def test_resume_equals_uninterrupted(tmp_path: Path, data: Path) -> None:
+    whole = train([data], tmp_path / "whole", CFG)
+
+    def stop_at_2(m) -> None:  # type: ignore[no-untyped-def]
+        if m.step == 2:
+            raise StopError
+
+    with pytest.raises(StopError):
+        train([data], tmp_path / "cut", CFG, on_step=stop_at_2)
+    assert load_checkpoint(tmp_path / "cut").step == 2
+    resumed = train([data], tmp_path / "cut", CFG, resume=True)
+    assert losses(tmp_path / "cut") == losses(tmp_path / "whole")
+    a = load_checkpoint(whole.checkpoint).model
+    b = load_checkpoint(resumed.checkpoint).model
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_checkpoint_holds_config_stats_and_fingerprint(tmp_path: Path, data: Path) -> None:
+    r = train([data], tmp_path / "run", CFG)
+    ck = load_checkpoint(tmp_path / "run")
+    assert ck.step == 4 and ck.path == r.checkpoint
+    assert ck.meta["sensors"] == ["wrist", "gelsight", "evetac"]
+    assert set(ck.meta["stats"]["action"]) == {"min", "max", "mean", "std"}
+    assert len(ck.meta["data"]["fingerprint"]) == 20
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["steps"] == 4
+
+
+def test_run_folder_is_never_clobbered(tmp_path: Path, data: Path) -> None:
+    train([data], tmp_path / "run", CFG)
+    with pytest.raises(UsageError, match="already holds a run"):
+        train([data], tmp_path / "run", CFG)
+    with pytest.raises(UsageError, match="other options"):
+        train(
+            [data],
+            tmp_path / "run",
+            TrainConfig(**{**CFG.to_dict(), "steps": 5, "betas": (0.95, 0.999)}),
+            resume=True,
+        )
+    with pytest.raises(UsageError, match="nothing to resume"):
+        train([data], tmp_path / "fresh", CFG, resume=True)
+
+
+def test_interrupted_save_leaves_previous_checkpoint(tmp_path: Path, data: Path) -> None:
+    train([data], tmp_path / "run", CFG)
+    root = tmp_path / "run" / "checkpoints"
+    good = latest_checkpoint(tmp_path / "run")
+    half = root / ".step_00000006.tmp"  # what a kill during the next save leaves
+    half.mkdir()
+    (half / "model.safetensors").write_bytes(b"\x00" * 10)
+    assert latest_checkpoint(tmp_path / "run") == good
+    assert load_checkpoint(tmp_path / "run").step == 4
+
+
+def test_corrupt_and_foreign_checkpoints_are_refused(tmp_path: Path, data: Path) -> None:
+    train([data], tmp_path / "run", CFG)
+    ck = latest_checkpoint(tmp_path / "run")
+    assert ck is not None
+    (ck / "model.safetensors").write_bytes(b"\x80\x04 not safetensors")  # a pickle header
+    with pytest.raises(CheckpointError, match=r"corrupt model\.safetensors"):
+        load_checkpoint(ck)
+    (ck / "meta.json").write_text(json.dumps({"format": "something-else"}))
+    with pytest.raises(CheckpointError, match="foreign"):
+        load_checkpoint(ck)
+    (ck / "meta.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match=r"corrupt meta\.json"):
+        load_checkpoint(ck)
+
+
+def test_resume_with_another_sensor_set_is_refused(tmp_path: Path, data: Path) -> None:
+    train([data], tmp_path / "run", CFG)
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    cfg["sensors"] = "V+G"
+    (tmp_path / "run" / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="mitas V\\+G\\+E"):
+        train([data], tmp_path / "run", TrainConfig.from_dict(cfg), resume=True)
+
+
+def test_bad_options_name_the_field() -> None:
+    with pytest.raises(ConfigError, match="batch_size"):
+        TrainConfig(batch_size=0)
+    with pytest.raises(ConfigError, match="unknown training option"):
+        TrainConfig.from_dict({"stepz": 3})
