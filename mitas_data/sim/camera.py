@@ -14,12 +14,11 @@ from mitas_data.sim.tasks.base import Polygon, rot
 _NEAR_MM = 2.0
 _SHIFT = 4  # fixed-point bits for sub-pixel polygon vertices
 _WALL_RGB = (196, 190, 178)
-_FINGER_BOXES = (  # EE frame (u, v, z) min/max, mm: upper finger, its bar, lower finger
-    ((-12.0, -10.0, 1.3), (10.0, 10.0, 24.0)),
-    ((-12.0, -8.0, 24.0), (-6.0, 8.0, 36.0)),
-    ((-12.0, -10.0, -24.0), (10.0, 10.0, -1.3)),
+_FINGER_BOXES = (  # EE frame (u, v, z) min/max, mm: upper finger (GelSight), lower (Evetac)
+    ((-12.0, -10.0, 1.3), (10.0, 10.0, 28.0)),
+    ((-12.0, -10.0, -28.0), (10.0, 10.0, -1.3)),
 )
-_FINGER_RGB = ((70, 72, 78), (55, 57, 62), (62, 64, 70))
+_FINGER_RGB = ((70, 72, 78), (62, 64, 70))
 
 
 def _clip_near(pc: np.ndarray) -> np.ndarray:

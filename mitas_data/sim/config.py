@@ -79,8 +79,8 @@ class WristConfig:
     width: int = 160
     height: int = 120
     focal_px: float = 115.0  # ~70 deg horizontal field of view
-    offset_mm: tuple[float, float, float] = (-30.0, 0.0, 40.0)  # in the EE frame (fwd, left, up)
-    pitch_deg: float = 15.0  # looks down by this much
+    offset_mm: tuple[float, float, float] = (-35.0, 0.0, 55.0)  # in the EE frame (fwd, left, up)
+    pitch_deg: float = 18.0  # looks down by this much
     noise_sigma: float = 2.0
 
 

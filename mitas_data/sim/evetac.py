@@ -124,10 +124,11 @@ class EventCamera:
                 step = cur[fire] - prev[fire]
                 t0 = int(t[k]) - dt
                 # fraction of the interval at which the first crossing happens
-                safe = np.where(np.abs(step) > 1e-9, step, 1.0)
-                first = np.where(
-                    np.abs(step) > 1e-9, (ref[fire] + sgn * thr[fire] - prev[fire]) / safe, 1.0
-                )
+                lvl = ref[fire] + sgn * thr[fire]
+                gap = lvl - prev[fire]
+                # fraction of the interval at the first crossing (0 if owed from before)
+                past = sgn * gap <= 0
+                first = np.where(past, 0.0, gap / np.where(past, 1.0, step))
                 first = np.clip(first, 0.0, 1.0)
                 t_first = t0 + (first * dt).astype(np.int64)
                 t_first = np.maximum(t_first, last[fire] + cfg.refractory_ns)

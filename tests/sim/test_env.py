@@ -1,0 +1,155 @@
+"""The simulated rig as an environment: sensors react to contact, in-hand pose, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from mitas_data.errors import SimError
+from mitas_data.sim import STREAM_NAMES, TASKS, make_env, task_descriptions
+from mitas_data.sim.env import SimEnv, StepResult
+
+
+def _events_per_ms(r: StepResult) -> np.ndarray:
+    return np.array([len(ev) for _, ev in r.samples["evetac"]])
+
+
+def _run_until_contact(env: SimEnv, max_steps: int = 120) -> tuple[list[StepResult], int]:
+    """Expert steps until the key first touches the lock; returns results and the contact step."""
+    out = []
+    for k in range(max_steps):
+        r = env.step(env.expert_action())
+        out.append(r)
+        if env.task.force_n > 0.05:  # privileged: contact force of the task
+            return out, k
+        assert not r.done
+    raise AssertionError("no contact")
+
+
+@pytest.fixture(scope="module")
+def key_run() -> tuple[list[StepResult], int, np.ndarray]:
+    env = make_env("key_insertion", seed=0)
+    env.reset(seed=11)
+    results, k = _run_until_contact(env)
+    for _ in range(3):
+        results.append(env.step(env.expert_action()))
+    return results, k, env.gelsight_reference()
+
+
+def test_registry_lists_tasks_with_descriptions() -> None:
+    assert {"key_insertion", "wiping"} <= set(TASKS)
+    assert all(len(d) > 20 for d in task_descriptions().values())
+
+
+def test_step_returns_every_stream_at_its_rate(key_run: tuple) -> None:
+    results, _, _ = key_run
+    r = results[1]
+    assert set(r.samples) == set(STREAM_NAMES)
+    n = {k: len(v) for k, v in r.samples.items()}
+    assert n["evetac"] in (66, 67) and n["evetac_frames"] in (13, 14)
+    assert n["wrist"] in (1, 2) and n["gelsight"] in (1, 2)
+    assert n["action"] == n["ee_pose"] == n["gripper"] == 1
+    for name, samples in r.samples.items():
+        ts = [t for t, _ in samples]
+        assert ts == sorted(ts), name
+    img = r.samples["wrist"][0][1] if r.samples["wrist"] else results[0].samples["wrist"][0][1]
+    assert img.shape == (120, 160, 3) and img.dtype == np.uint8
+    for stamp, ev in r.samples["evetac"]:
+        assert np.all((ev["t"] >= stamp) & (ev["t"] < stamp + 1_000_000))
+
+
+def test_gelsight_changes_on_contact(key_run: tuple) -> None:
+    results, k, _ = key_run
+    free = [img for r in results[: k - 1] for _, img in r.samples["gelsight"]]
+    touch = [img for r in results[k + 1 :] for _, img in r.samples["gelsight"]]
+    noise = np.abs(free[-1].astype(int) - free[-2]).mean()  # sensor noise only
+    change = np.abs(touch[-1].astype(int) - free[-1]).mean()
+    assert change > 1.5 * noise
+
+
+def test_evetac_bursts_at_contact_and_is_quiet_in_free_space(key_run: tuple) -> None:
+    results, k, _ = key_run
+    free = np.concatenate([_events_per_ms(r) for r in results[: k - 1]])
+    onset = np.concatenate([_events_per_ms(r) for r in results[k : k + 2]])
+    assert free.mean() < 2.0  # ~0.8 events/ms of shot noise over 19,200 pixels
+    assert onset.max() > 50 * max(free.mean(), 0.1)
+
+
+def _imprint_centroid(img: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    d = np.abs(img.astype(float) - ref).sum(axis=2)
+    d = np.where(d > np.percentile(d, 80), d, 0.0)
+    rows, cols = np.indices(d.shape)
+    return np.array([(d * cols).sum(), (d * rows).sum()]) / d.sum()
+
+
+@pytest.mark.parametrize(("du", "dv"), [(2.0, 0.0), (0.0, 1.5)])
+def test_in_hand_pose_moves_the_gelsight_imprint(du: float, dv: float) -> None:
+    env = make_env("key_insertion", seed=0)
+    frames = []
+    for sign in (-1, 1):
+        env.reset(seed=3, in_hand=(4.0 + sign * du, sign * dv, 0.0))
+        r = env.step(np.zeros(4))
+        frames.append(r.samples["gelsight"][0][1])
+    ref = env.gelsight_reference()
+    shift = _imprint_centroid(frames[1], ref) - _imprint_centroid(frames[0], ref)
+    mm_per_px = env.config.gelsight.mm_per_px
+    # columns run along +u (towards the fingertip), rows along -v
+    expect = np.array([2 * du, -2 * dv]) / mm_per_px
+    main = int(np.argmax(np.abs(expect)))
+    assert np.sign(shift[main]) == np.sign(expect[main])  # the centroid moves the right way
+    # the imprint moves rigidly by the offset (phase correlation of the contact images)
+    diffs = [np.abs(f.astype(np.float32) - ref).sum(axis=2) for f in frames]
+    (dx, dy), _ = cv2.phaseCorrelate(diffs[0], diffs[1])
+    assert np.allclose([dx, dy], expect, atol=2.0)
+
+
+def test_in_hand_yaw_rotates_the_imprint() -> None:
+    env = make_env("key_insertion", seed=0)
+    imgs = []
+    for yaw in (-10.0, 10.0):
+        env.reset(seed=3, in_hand=(4.0, 0.0, math.radians(yaw)))
+        imgs.append(env.step(np.zeros(4)).samples["gelsight"][0][1].astype(int))
+    assert np.abs(imgs[0] - imgs[1]).mean() > 5.0
+    assert np.abs(imgs[0] - np.flipud(imgs[1])).mean() < np.abs(imgs[0] - imgs[1]).mean()
+
+
+def _episode_arrays(task: str, seed: int, steps: int) -> list[np.ndarray]:
+    env = make_env(task, seed=123)
+    r = env.reset(seed=seed)
+    arrays = [p for name in STREAM_NAMES for _, p in r.samples[name]]
+    for _ in range(steps):
+        r = env.step(env.expert_action())
+        for name in STREAM_NAMES:
+            for t, p in r.samples[name]:
+                arrays += [np.array([t]), p]
+    return arrays
+
+
+@pytest.mark.parametrize("task", ["key_insertion", "wiping"])
+def test_same_seed_same_episode(task: str) -> None:
+    a = _episode_arrays(task, 5, 12)
+    b = _episode_arrays(task, 5, 12)
+    c = _episode_arrays(task, 6, 12)
+    assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert len(a) != len(c) or not all(np.array_equal(x, y) for x, y in zip(a, c, strict=True))
+
+
+def test_bad_actions_and_misuse_raise_sim_errors() -> None:
+    with pytest.raises(SimError, match="unknown task"):
+        make_env("juggling", seed=0)
+    env = make_env("wiping", seed=0)
+    with pytest.raises(SimError, match="reset"):
+        env.step(np.zeros(4))
+    env.reset(seed=0)
+    with pytest.raises(SimError, match="4 finite"):
+        env.step(np.zeros(3))
+    with pytest.raises(SimError, match="4 finite"):
+        env.step(np.array([0.0, np.nan, 0.0, 0.0]))
+    with pytest.raises(SimError, match="hard limit"):
+        env.step(np.array([0.1, 0.0, 0.0, 0.0]))
+    r = env.step(np.array([0.05, 0.0, 0.0, 0.0]))  # inside the hard limit: clipped to sim limit
+    moved = r.samples["ee_pose"][-1][1][:3] - env.reset(seed=0).samples["ee_pose"][0][1][:3]
+    assert np.linalg.norm(moved) <= env.config.max_step_mm / 1000 + 1e-9
