@@ -1,0 +1,90 @@
+"""``mitas train DATA... --out RUN``: train a policy on episode files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from .._console import console, err_console
+
+
+def train(
+    data: Annotated[
+        list[Path], typer.Argument(help="Episode files or folders.", show_default=False)
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Run folder.")],
+    model: Annotated[str | None, typer.Option(help="mitas, sparsh-x, vit or vit-cnn.")] = None,
+    sensors: Annotated[str | None, typer.Option(help="V, V+G, V+E or V+G+E.")] = None,
+    cotrain: Annotated[bool | None, typer.Option(help="Evetac in training only.")] = None,
+    preset: Annotated[str | None, typer.Option(help="tiny (CPU-sized) or paper.")] = None,
+    steps: Annotated[int | None, typer.Option(help="Optimiser steps.")] = None,
+    batch_size: Annotated[int | None, typer.Option(help="Global batch size.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of everything random.")] = None,
+    config: Annotated[
+        Path | None, typer.Option(help="TOML file with any of these options.")
+    ] = None,
+    device: Annotated[str, typer.Option(help="cpu, cuda, or auto.")] = "auto",
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out.")] = False,
+    force: Annotated[bool, typer.Option(help="Start over in a folder that holds a run.")] = False,
+) -> None:
+    """Train with the paper's recipe (metrics: RUN/metrics.jsonl, checkpoints: RUN/checkpoints)."""
+    import torch
+
+    from mitas_data.train import TrainConfig
+    from mitas_data.train import train as run_training
+
+    given: dict[str, Any] = {
+        k: v
+        for k, v in dict(
+            model=model,
+            sensors=sensors,
+            cotrain=cotrain,
+            preset=preset,
+            steps=steps,
+            batch_size=batch_size,
+            seed=seed,
+        ).items()
+        if v is not None
+    }
+    if resume and config is None and (out / "config.json").exists():
+        import json
+
+        cfg = TrainConfig.from_dict({**json.loads((out / "config.json").read_text()), **given})
+    else:
+        cfg = TrainConfig.from_toml(config, **given) if config else TrainConfig.from_dict(given)
+    dev = ("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else device
+    columns = (
+        TextColumn("step {task.completed}/{task.total}"),
+        BarColumn(),
+        TextColumn(
+            "loss {task.fields[loss]:.4f}  val {task.fields[val]}  {task.fields[sps]:.0f} samples/s"
+        ),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=err_console) as bar:
+        job = bar.add_task("train", total=cfg.steps, loss=float("nan"), val="-", sps=0.0)
+
+        def on_step(m: Any) -> None:
+            val = f"{m.val_loss:.4f}" if m.val_loss is not None else bar.tasks[0].fields["val"]
+            bar.update(job, completed=m.step, loss=m.loss, val=val, sps=m.samples_per_s)
+
+        result = run_training(
+            data, out, cfg, resume=resume, force=force, device=dev, on_step=on_step
+        )
+    p = result.parameters
+    val = "-" if result.final_val_loss is None else f"{result.final_val_loss:.4f}"
+    console.print(
+        f"trained {cfg.model_config().label()} ({p['total']:,} parameters) for "
+        f"{result.steps} steps: loss {result.final_loss:.4f}, val {val}",
+        highlight=False,
+    )
+    console.print(
+        f"checkpoint: {result.checkpoint}\nmetrics: {out / 'metrics.jsonl'}", highlight=False
+    )
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train")(train)
