@@ -105,7 +105,7 @@ class SimError(MitasError):
 
 
 class DataError(MitasError):
-    """Arrays handed to a kernel are malformed (unsorted events, wrong shape, empty when not allowed)."""
+    """Arrays handed to a kernel are malformed (unsorted events, wrong shape, empty)."""
 
 
 class StatsMismatchError(MitasError):

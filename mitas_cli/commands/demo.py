@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.progress import TaskID
 from rich.table import Table
 
 from mitas_data.pipeline import run_demo
@@ -25,7 +26,7 @@ def demo(
 ) -> None:
     """Record sim episodes for each task, validate them and print their summary."""
     with progress_bar() as bar:
-        jobs: dict[str, int] = {}
+        jobs: dict[str, TaskID] = {}
 
         def progress(step: str, done: int, total: int) -> None:
             if step not in jobs:
@@ -39,7 +40,7 @@ def demo(
     for s in result.summaries:
         ok = not result.problems.get(s.path)
         table.add_row(
-            str(s.path),
+            str(s.path.relative_to(result.out)),
             s.task,
             f"{s.duration_s:.1f}",
             f"{s.size_bytes / 1e6:.1f}",
@@ -50,8 +51,8 @@ def demo(
     for problems in result.problems.values():
         for p in problems:
             err_console.print(p.render(), highlight=False)
-    for name, (ok, n) in result.expert_success.items():
-        console.print(f"expert success on {name}: {ok}/{n}")
+    for name, (wins, n) in result.expert_success.items():
+        console.print(f"expert success on {name}: {wins}/{n}")
     console.print(f"episodes written to {result.out / 'episodes'}")
     if not result.valid:
         raise typer.Exit(code=1)
