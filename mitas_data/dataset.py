@@ -39,6 +39,7 @@ from numpy.lib.format import open_memmap
 from numpy.typing import NDArray
 
 from mitas_data.episode.reader import EpisodeReader
+from mitas_data.episode.spec import EVENT_FRAME_NEUTRAL
 from mitas_data.errors import DataError, MissingStreamError
 from mitas_data.functional import (
     action_chunks,
@@ -48,7 +49,6 @@ from mitas_data.functional import (
     resize_frames,
     signed_event_counts,
     split_events,
-    stack_unit,
 )
 from mitas_data.stats import STATS_FILE, NormStats, compute_stats
 from mitas_data.windows import WindowConfig, parse_sensors, plan_windows
@@ -249,7 +249,8 @@ def _build_events(
                 sensor_hw=sensor_hw,
                 out_hw=cfg.evetac_hw,
             )
-            out[g : g + len(st)] = np.clip(c, -lim, lim)
+            np.clip(c, -lim, lim, out=c)
+            out[g : g + len(st)] = c
     out.flush()
 
 
@@ -445,32 +446,95 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         return m
 
     def __getitem__(self, i: int) -> dict[str, Any]:
-        if not 0 <= i < len(self):
+        if not 0 <= int(i) < len(self):
             raise IndexError(i)
-        e = int(np.searchsorted(self._offsets, i, side="right")) - 1
+        b = self.batch([int(i)], shared=False)
+        return {k: (int(v[0]) if k in ("episode", "time_ns") else v[0]) for k, v in b.items()}
+
+    def batch(
+        self, indices: Sequence[int], *, shared: bool | None = None
+    ) -> dict[str, torch.Tensor]:
+        """A collated batch, filled in place; in shared memory when ``shared`` (default: inside
+        a DataLoader worker), so handing it to the main process copies nothing."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size and (int(idx.min()) < 0 or int(idx.max()) >= len(self)):
+            raise IndexError(f"indices outside 0..{len(self) - 1}")
+        if shared is None:
+            shared = torch.utils.data.get_worker_info() is not None
+        shapes = self.config.shapes(self.sensors)
+        out: dict[str, torch.Tensor] = {}
+        for key, shape in shapes.items():
+            dt = torch.bool if key == "action_mask" else torch.float32
+            out[key] = torch.empty((len(idx), *shape), dtype=dt)
+        out["episode"] = torch.empty(len(idx), dtype=torch.int64)
+        out["time_ns"] = torch.empty(len(idx), dtype=torch.int64)
+        if shared:
+            for t in out.values():
+                t.share_memory_()
+        views = {k: v.numpy() for k, v in out.items()}
+        for j, i in enumerate(idx):
+            self._fill(int(i), views, j)
+        return out
+
+    def _fill(self, i: int, out: dict[str, NDArray[Any]], j: int) -> None:
+        e = int(np.searchsorted(self._offsets, np.int64(i), side="right")) - 1
         ep, r = self._episodes[e], i - int(self._offsets[e])
         cfg, n_obs = self.config, self.config.n_obs
-        out: dict[str, Any] = {}
         for s in self.sensors:
             src = self._map(e, s)
-            if self._is_events(s):
-                arr = counts_to_frames(src[ep.history[r]], scale=cfg.event_scale)[:, None]
-            else:
-                idx = ep.sample_idx[s][r]  # [n_obs, n_frames]
-                frames = src[idx.reshape(-1)].reshape(*idx.shape, *src.shape[1:])
-                if s == "evetac":
-                    arr = event_frames_to_signed(frames)[:, None]
-                else:
-                    arr = np.stack([stack_unit(f) for f in frames])
-            out[s] = torch.from_numpy(arr[0] if n_obs == 1 else arr)
+            if self._is_events(s):  # int8 counts [n_obs, bins, h, w] → clip(scale·count)
+                dst = out[s][j].reshape(n_obs, *src.shape[1:])
+                np.multiply(src[ep.history[r]], np.float32(cfg.event_scale), out=dst)
+                np.clip(dst, np.float32(-0.5), np.float32(0.5), out=dst)
+                continue
+            sel = ep.sample_idx[s][r]  # [n_obs, n_frames]
+            frames = src[sel.reshape(-1)].reshape(*sel.shape, *src.shape[1:])
+            if s == "evetac":  # uint8 [n_obs, n, h, w], 127 = no event
+                dst = out[s][j].reshape(frames.shape)
+                np.subtract(frames, np.float32(EVENT_FRAME_NEUTRAL), out=dst)
+                np.multiply(dst, np.float32(1.0 / 255.0), out=dst)
+                np.clip(dst, np.float32(-0.5), np.float32(0.5), out=dst)
+            else:  # uint8 [n_obs, n, h, w, 3] → [n_obs, 3n, h, w], frame-major channels
+                n, h, w = frames.shape[1:4]
+                dst = out[s][j].reshape(n_obs, n, 3, h, w)
+                np.multiply(frames.transpose(0, 1, 4, 2, 3), np.float32(1.0 / 255.0), out=dst)
         chunk, mask = action_chunks(
             ep.actions, horizon=cfg.horizon, indices=ep.obs_action[r : r + 1]
         )
-        out["action"] = torch.from_numpy(minmax_normalize(chunk[0], self._lo, self._hi))
-        out["action_mask"] = torch.from_numpy(mask[0])
-        out["episode"] = e
-        out["time_ns"] = int(ep.action_ns[ep.obs_action[r]])
-        return out
+        out["action"][j] = minmax_normalize(chunk[0], self._lo, self._hi)
+        out["action_mask"][j] = mask[0]
+        out["episode"][j] = e
+        out["time_ns"][j] = ep.action_ns[ep.obs_action[r]]
+
+    def loader(
+        self,
+        *,
+        batch_size: int = 64,
+        shuffle: bool = True,
+        num_workers: int = 2,
+        seed: int = 0,
+        drop_last: bool = False,
+        **kwargs: Any,
+    ) -> torch.utils.data.DataLoader[dict[str, torch.Tensor]]:
+        """A DataLoader that fetches whole batches (one fill, no per-item collate copy).
+
+        Shuffling is deterministic for ``seed``; batches equal ``default_collate`` of items.
+        """
+        gen = torch.Generator().manual_seed(seed)
+        base: torch.utils.data.Sampler[int] = (
+            torch.utils.data.RandomSampler(self, generator=gen)
+            if shuffle
+            else torch.utils.data.SequentialSampler(self)
+        )
+        sampler = torch.utils.data.BatchSampler(base, batch_size, drop_last)
+        return torch.utils.data.DataLoader(
+            _Batches(self),
+            sampler=sampler,
+            batch_size=None,
+            num_workers=num_workers,
+            persistent_workers=num_workers > 0,
+            **kwargs,
+        )
 
     def describe(self) -> dict[str, Any]:
         """Parameters and sizes, JSON-ready (recorded with whatever is built from the data)."""
@@ -483,6 +547,19 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
             "shapes": {k: list(v) for k, v in self.config.shapes(self.sensors).items()},
             "config": self.config.to_dict(),
         }
+
+
+class _Batches(torch.utils.data.Dataset[dict[str, torch.Tensor]]):
+    """Adapter: indexed by a list of indices, returns the collated batch."""
+
+    def __init__(self, ds: WindowDataset) -> None:
+        self.ds = ds
+
+    def __getitem__(self, indices: Sequence[int]) -> dict[str, torch.Tensor]:  # type: ignore[override]
+        return self.ds.batch(indices)
+
+    def __len__(self) -> int:
+        return len(self.ds)
 
 
 def _data_root(paths: Any, files: list[Path]) -> Path:

@@ -83,10 +83,16 @@ def test_dataloader_workers_match_single_process(data: Path, cache: Path):
     kw = dict(batch_size=5, shuffle=False)
     single = list(torch.utils.data.DataLoader(ds, num_workers=0, **kw))
     multi = list(torch.utils.data.DataLoader(ds, num_workers=2, **kw))
-    assert len(single) == len(multi)
-    for a, b in zip(single, multi, strict=True):
+    fast = list(ds.loader(batch_size=5, shuffle=False, num_workers=2))
+    shuffled = [list(ds.loader(batch_size=5, seed=7, num_workers=w)) for w in (0, 2)]
+    assert len(single) == len(multi) == len(fast)
+    for a, b, c in zip(single, multi, fast, strict=True):
         for k in a:
-            assert torch.equal(a[k], b[k]), k
+            assert torch.equal(a[k], b[k]) and torch.equal(a[k], c[k]), k
+    for a, b in zip(*shuffled, strict=True):
+        assert torch.equal(a["time_ns"], b["time_ns"]) and torch.equal(a["evetac"], b["evetac"])
+    order = torch.cat([b["time_ns"] for b in shuffled[0]])
+    assert sorted(order.tolist()) == sorted(torch.cat([b["time_ns"] for b in single]).tolist())
 
 
 def test_cache_reused_then_invalidated(tmp_path: Path):
