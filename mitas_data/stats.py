@@ -190,15 +190,17 @@ class RunningStats:
 
     def update(self, values: ArrayLike, *, channel_axis: int = -1) -> None:
         """Add samples; ``values`` has the channel axis at ``channel_axis``."""
-        v = np.moveaxis(np.asarray(values, dtype=np.float64), channel_axis, -1)
+        a = np.asarray(values)
+        v = np.moveaxis(a if a.dtype in (np.float32, np.float64) else a.astype(np.float32),
+                        channel_axis, -1)  # fmt: skip
         v = v.reshape(-1, v.shape[-1])
         if v.shape[-1] != self.sum.shape[0]:
             raise StatsMismatchError(f"{v.shape[-1]} channels, expected {self.sum.shape[0]}")
         if v.shape[0] == 0:
             return
         self.n += v.shape[0]
-        self.sum += v.sum(axis=0)
-        self.sumsq += np.square(v).sum(axis=0)
+        self.sum += v.sum(axis=0, dtype=np.float64)
+        self.sumsq += np.square(v).sum(axis=0, dtype=np.float64)
         self.min = np.minimum(self.min, v.min(axis=0))
         self.max = np.maximum(self.max, v.max(axis=0))
 
@@ -228,7 +230,7 @@ def compute_stats(
     """
     acc = RunningStats(ACTION_DIM)
     for a in actions:
-        acc.update(np.asarray(a, np.float64).reshape(-1, ACTION_DIM))
+        acc.update(np.asarray(a, np.float64).reshape(-1, ACTION_DIM))  # float64: small
     out: dict[str, ChannelStats] = {}
     for key, arrays in images.items():
         c = IMAGE_CHANNELS.get(key)
