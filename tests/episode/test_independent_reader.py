@@ -284,3 +284,49 @@ def test_independent_reader_decodes_every_message(tmp_path: Path) -> None:
     atts = {a["name"]: a for a in js["attachments"]}
     assert set(atts) == {"gelsight_reference.png", "evetac_reference.png"}
     assert all(a["png"] and a["media_type"] == "image/png" for a in atts.values())
+
+
+def test_independent_reader_decodes_a_sim_episode(tmp_path: Path) -> None:
+    from mitas_data.sim import DEFAULT_TASK, record_sim
+
+    (rec,) = record_sim(tmp_path, task=DEFAULT_TASK, episodes=1, seed=5)
+    js = run_decoder(rec.path)
+    check_common(js, rec.path)
+    topics = js["topics"]
+    assert set(topics) == set(SCHEMAS)  # all seven streams, with the standard schemas
+    assert {t["topic"].lstrip("/"): t["count"] for t in topics.values()} == rec.counts
+    assert topics["/evetac"]["checks"]["points"] == rec.events > 0
+    assert topics["/wrist"]["checks"]["formats"] == ["jpeg"]
+    assert topics["/wrist"]["checks"]["all_soi_eoi"]
+
+    # Decoded values agree with the episode library's own reader (the Python mcap library).
+    with EpisodeReader(rec.path) as ep:
+        for stream in ("gelsight", "evetac_frames"):
+            times, frames = ep.read_images(stream)
+            t = topics[f"/{stream}"]
+            n, h, wd = frames.shape[:3]
+            assert t["checks"]["sizes"] == [f"{wd}x{h}"]
+            assert t["payload_sha256"] == _sha([f.tobytes() for f in frames])
+            assert int(t["stamp_sum"]) == sum(int(v) for v in times) and t["count"] == n
+        wrist = ep.read_images("wrist").frames
+        assert topics["/wrist"]["checks"]["jpeg_sizes"] == [f"{wrist.shape[2]}x{wrist.shape[1]}"]
+        ev = ep.read_events()
+        c = topics["/evetac"]["checks"]
+        assert int(c["t_abs_sum"]) == sum(int(v) for v in ev["t"])  # no int64 overflow
+        assert {k: int(v) for k, v in c["field_sums"].items() if k != "t"} == {
+            k: int(ev[k].sum(dtype=np.int64)) for k in ("x", "y", "p")
+        }
+        assert [json.loads(layout) for layout in c["layouts"]] == [EVENT_LAYOUT]
+        poses = ep.read_poses()
+        assert np.array_equal(np.array(topics["/ee_pose"]["rows"])[:, :3], poses.position)
+        assert np.array_equal(np.array(topics["/action"]["rows"]), ep.read_actions().delta)
+        grip = ep.read_gripper()
+        assert [r[0] for r in topics["/gripper"]["rows"]] == grip.width.tolist()
+        assert js["metadata"] == ep.records
+        assert {a["name"] for a in js["attachments"]} == set(ep.attachment_names())
+    md = js["metadata"]
+    assert md["mitas.episode"]["rig"] == "sim" and md["mitas.episode"]["task"] == DEFAULT_TASK
+    assert md["mitas.outcome"]["success"] == str(rec.success).lower()
+    assert {"gelsight_reference.png", "evetac_reference.png"} <= {
+        a["name"] for a in js["attachments"]
+    }
