@@ -1,0 +1,217 @@
+"""Model configuration: one frozen dataclass, named presets and sensor subsets.
+
+The paper (MiTaS, appendix "Parameter Count and Inference") gives the head's exact size and the
+perception encoder's size per variant, but not the stems' channel widths nor the fusion depth.
+The head below reproduces the paper's 13,701,508 parameters exactly; the stem widths, fusion depth
+and the baselines' layer widths were fitted (see ``bench/params.py``) so that every variant's
+perception and total counts are within 0.3 % of the paper's table while keeping the layer pattern
+the paper describes (three stride-2 stages + a final grid conv; 8 unimodal + 4 bottleneck-fusion
+layers for Sparsh-X).
+
+Sensors are named by their batch keys: ``wrist`` (V), ``gelsight`` (G), ``evetac`` (E).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Final, Literal
+
+from mitas_data.errors import ConfigError
+
+ModelKind = Literal["mitas", "sparsh-x", "vit", "vit-cnn"]
+MODEL_KINDS: Final = ("mitas", "sparsh-x", "vit", "vit-cnn")
+
+#: Canonical sensor order (tokens are always concatenated in this order).
+SENSOR_ORDER: Final = ("wrist", "gelsight", "evetac")
+SENSOR_LETTERS: Final = {"V": "wrist", "G": "gelsight", "E": "evetac"}
+#: Input shape per sensor, channels first, as produced by windowing (float32).
+INPUT_SHAPES: Final = {
+    "wrist": (6, 128, 128),  # 2 RGB frames stacked on channels, [0, 1]
+    "gelsight": (6, 120, 160),  # 2 RGB frames stacked on channels, [0, 1]
+    "evetac": (1, 16, 120, 160),  # 16 event frames, [-0.5, 0.5], 0 = no event
+}
+#: Token grid (rows, cols) per sensor.
+TOKEN_GRIDS: Final = {"wrist": (16, 16), "gelsight": (12, 16), "evetac": (12, 16)}
+
+
+def parse_sensors(spec: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """``"V+G+E"`` / ``("wrist", "evetac")`` -> sensor keys in canonical order."""
+    if isinstance(spec, str):
+        parts = [p.strip() for p in spec.replace(",", "+").split("+") if p.strip()]
+    else:
+        parts = list(spec)
+    keys: list[str] = []
+    for p in parts:
+        key = SENSOR_LETTERS.get(p.upper(), p) if len(p) == 1 else p
+        if key not in SENSOR_ORDER:
+            raise ConfigError(
+                f"unknown sensor {p!r}",
+                field="sensors",
+                hint="use V, G, E or wrist/gelsight/evetac",
+            )
+        if key in keys:
+            raise ConfigError(f"sensor {p!r} listed twice", field="sensors")
+        keys.append(key)
+    if not keys:
+        raise ConfigError("no sensor given", field="sensors")
+    return tuple(k for k in SENSOR_ORDER if k in keys)
+
+
+def sensors_label(sensors: tuple[str, ...]) -> str:
+    """``("wrist", "gelsight")`` -> ``"V+G"``."""
+    inv = {v: k for k, v in SENSOR_LETTERS.items()}
+    return "+".join(inv[s] for s in sensors)
+
+
+@dataclass(frozen=True, slots=True)
+class ModelConfig:
+    """Everything that fixes a policy's architecture. Defaults are the paper's MiTaS V+G+E."""
+
+    model: ModelKind = "mitas"
+    #: Sensors the *deployed* policy reads, canonical order (see ``parse_sensors``).
+    sensors: tuple[str, ...] = ("wrist", "gelsight", "evetac")
+    #: Co-training: Evetac is used in training only (half of each batch drops it); needs a
+    #: V+G(-like) ``sensors`` without evetac. The model then also holds the Evetac branch.
+    cotrain: bool = False
+
+    # --- shared widths -------------------------------------------------------------------
+    dim: int = 256  # token width D (encoder and head)
+    heads: int = 8  # attention heads everywhere
+    mlp_ratio: float = 4.0  # MLP hidden = mlp_ratio * D (fusion encoder and DiT blocks)
+
+    # --- MiTaS perception ----------------------------------------------------------------
+    #: channels of the three stride-2 conv stages per stem (fitted to the paper's counts)
+    stem_widths: dict[str, tuple[int, int, int]] = field(
+        default_factory=lambda: {
+            "wrist": (48, 112, 416),
+            "gelsight": (48, 64, 336),
+            "evetac": (48, 64, 464),
+        }
+    )
+    norm_groups: int = 8  # GroupNorm groups in the stems
+    fusion_depth: int = 2  # pre-norm transformer layers over all sensor tokens
+    extra_tokens: int = 4  # learned tokens per observation beyond the sensor grids
+
+    # --- DiT head ------------------------------------------------------------------------
+    depth: int = 10  # DiT blocks L
+    horizon: int = 16  # action chunk H
+    action_dim: int = 4  # d_a: [dx, dy, dz, dyaw], normalised to [-1, 1]
+    time_dim: int = 128  # d_t: sinusoidal time embedding and its MLP output
+    time_hidden: int = 512  # hidden width of the time MLP
+    time_scale: float = 1000.0  # flow time t in [0, 1] is embedded as t * time_scale
+
+    # --- Sparsh-X / ViT baselines ----------------------------------------------------------
+    sparsh_uni_depth: int = 8  # unimodal layers per modality
+    sparsh_fusion_depth: int = 4  # bottleneck-fusion layers (per-modality weights, MBT style)
+    sparsh_bottlenecks: int = 4  # shared bottleneck tokens
+    sparsh_mlp_hidden: int = 216  # MLP hidden width of Sparsh-X layers (fitted)
+    sparsh_evetac_width: int = 688  # Evetac tubelet (2x10x10) embedding width before time fold
+    vit_depth: int = 8  # ViT: Sparsh-X vision tokenizer + this many layers
+    vit_mlp_hidden: int = 432  # ViT MLP hidden width (fitted)
+    patch: dict[str, int] = field(default_factory=lambda: {"wrist": 8, "gelsight": 10})
+
+    def __post_init__(self) -> None:
+        if self.model not in MODEL_KINDS:
+            raise ConfigError(f"unknown model {self.model!r}; one of {MODEL_KINDS}", field="model")
+        object.__setattr__(self, "sensors", parse_sensors(self.sensors))
+        for name in ("dim", "heads", "depth", "horizon", "action_dim", "time_dim", "time_hidden"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
+        if self.dim % self.heads:
+            raise ConfigError(f"dim {self.dim} not divisible by heads {self.heads}", field="dim")
+        if self.time_dim % 2:
+            raise ConfigError("must be even (sin/cos halves)", field="time_dim")
+        if self.mlp_ratio <= 0:
+            raise ConfigError("must be > 0", field="mlp_ratio")
+        if self.fusion_depth < 0 or self.extra_tokens < 0:
+            raise ConfigError("must be >= 0", field="fusion_depth/extra_tokens")
+        if self.model in ("vit", "vit-cnn") and self.sensors != ("wrist",):
+            raise ConfigError(f"{self.model} is vision only (sensors V)", field="sensors")
+        if self.cotrain:
+            if "evetac" in self.sensors:
+                raise ConfigError(
+                    "co-training deploys without Evetac; give sensors without E (e.g. V+G)",
+                    field="cotrain",
+                )
+            if self.model not in ("mitas", "sparsh-x"):
+                raise ConfigError("co-training needs a multi-sensor model", field="cotrain")
+        for key in self.model_sensors:
+            if self.model in ("mitas", "vit-cnn"):
+                widths = self.stem_widths.get(key)
+                if widths is None or len(widths) != 3 or min(widths) < 1:
+                    raise ConfigError(f"need 3 positive widths for {key}", field="stem_widths")
+                if any(w % self.norm_groups for w in widths):
+                    raise ConfigError(
+                        f"{key} widths {widths} not divisible by norm_groups {self.norm_groups}",
+                        field="stem_widths",
+                    )
+        for name in ("sparsh_uni_depth", "sparsh_fusion_depth", "sparsh_bottlenecks", "vit_depth"):
+            if getattr(self, name) < 0:
+                raise ConfigError("must be >= 0", field=name)
+        for name in ("sparsh_mlp_hidden", "sparsh_evetac_width", "vit_mlp_hidden"):
+            if getattr(self, name) < 1:
+                raise ConfigError("must be >= 1", field=name)
+
+    @property
+    def model_sensors(self) -> tuple[str, ...]:
+        """Sensors the model holds branches for (deployed sensors + Evetac when co-training)."""
+        if self.cotrain:
+            return tuple(s for s in SENSOR_ORDER if s in (*self.sensors, "evetac"))
+        return self.sensors
+
+    @property
+    def mlp_hidden(self) -> int:
+        return round(self.dim * self.mlp_ratio)
+
+    def tokens_per_obs(self, sensors: tuple[str, ...] | None = None) -> int:
+        """Conditioning tokens the head sees for one observation with ``sensors``."""
+        sensors = self.sensors if sensors is None else sensors
+        grid = sum(TOKEN_GRIDS[s][0] * TOKEN_GRIDS[s][1] for s in sensors)
+        if self.model == "sparsh-x":
+            return grid
+        return grid + self.extra_tokens
+
+    def label(self) -> str:
+        """E.g. ``mitas V+G co-train``."""
+        return f"{self.model} {sensors_label(self.sensors)}" + (" co-train" if self.cotrain else "")
+
+
+def preset(
+    name: str, *, sensors: str | tuple[str, ...] | None = None, cotrain: bool = False
+) -> ModelConfig:
+    """A named configuration.
+
+    ``mitas`` (paper sizes; default V+G+E), ``tiny`` (MiTaS layout, small widths, trains on a
+    CPU in minutes; default V+G+E), ``sparsh-x`` (default V+G+E), ``vit`` and ``vit-cnn`` (V).
+    """
+    if name == "tiny":
+        base = ModelConfig(
+            model="mitas",
+            sensors=("wrist", "gelsight", "evetac") if sensors is None else parse_sensors(sensors),
+            cotrain=cotrain,
+            dim=64,
+            heads=4,
+            stem_widths={"wrist": (8, 16, 32), "gelsight": (8, 16, 32), "evetac": (8, 8, 16)},
+            fusion_depth=1,
+            depth=3,
+            time_dim=32,
+            time_hidden=64,
+        )
+        return base
+    if name not in MODEL_KINDS:
+        raise ConfigError(
+            f"unknown preset {name!r}",
+            field="preset",
+            hint=f"one of tiny, {', '.join(MODEL_KINDS)}",
+        )
+    default = ("wrist",) if name in ("vit", "vit-cnn") else ("wrist", "gelsight", "evetac")
+    return ModelConfig(
+        model=name,  # type: ignore[arg-type]
+        sensors=default if sensors is None else parse_sensors(sensors),
+        cotrain=cotrain,
+    )
+
+
+def with_sensors(config: ModelConfig, sensors: tuple[str, ...], *, cotrain: bool) -> ModelConfig:
+    """Same architecture, other sensor subset (used to build the deployed form)."""
+    return replace(config, sensors=sensors, cotrain=cotrain)

@@ -1,0 +1,235 @@
+"""The whole policy: perception encoder + DiT flow-matching head.
+
+Batch interface (from windowing): float32 tensors ``wrist`` (B, 6, 128, 128) in [0, 1],
+``gelsight`` (B, 6, 120, 160) in [0, 1], ``evetac`` (B, 1, 16, 120, 160) in [-0.5, 0.5],
+``action`` (B, 16, 4) in [-1, 1], ``action_mask`` (B, 16) bool, True = real step. Only the keys of
+the sensors in use are read.
+
+Co-training (``config.cotrain``, paper Sec. "Multi-Tactile Co-Training"): in ``loss`` a random
+half (``B // 2`` samples, drawn with the given generator) of each batch is encoded *without*
+Evetac, i.e. through exactly the deployed V+G path (no Evetac stem, no Evetac tokens); the other
+half with all sensors. Predictions of both halves are put back in batch order and one masked MSE
+is taken over the whole batch. ``deployed()`` returns the V+G policy without the Evetac branch;
+it computes exactly what the co-trained model computes when run without Evetac.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from mitas_data.errors import ConfigError, DataError
+from mitas_data.model.baselines import SparshEncoder, VitEncoder
+from mitas_data.model.config import ModelConfig, with_sensors
+from mitas_data.model.dit import DiTHead
+from mitas_data.model.encoder import MitasEncoder
+from mitas_data.model.flow import euler_integrate, euler_times, flow_pair, masked_mse
+
+
+@dataclass(frozen=True)
+class AttentionCapture:
+    """Cross-attention of the action tokens to the conditioning tokens.
+
+    Attributes:
+        weights: (S, L, B, heads, H, N) softmax weights for S captured Euler steps, L DiT blocks,
+            H action tokens and N conditioning tokens; they sum to 1 over N.
+        steps: the Euler step index of each of the S captured steps.
+        modality: modality of each of the N tokens (``wrist``, ``gelsight``, ``evetac``, ``extra``).
+    """
+
+    weights: Tensor
+    steps: tuple[int, ...]
+    modality: tuple[str, ...]
+
+    def per_modality(self) -> dict[str, Tensor]:
+        """Attention mass per modality: name -> (S, L, B, heads, H)."""
+        names = list(dict.fromkeys(self.modality))
+        idx = torch.tensor([names.index(m) for m in self.modality], device=self.weights.device)
+        return {n: self.weights[..., idx == i].sum(-1) for i, n in enumerate(names)}
+
+
+class MitasPolicy(nn.Module):
+    """Encoder + DiT head; built by ``build_model(config)``."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        encoder: MitasEncoder | VitEncoder | SparshEncoder
+        if config.model in ("mitas", "vit-cnn"):
+            encoder = MitasEncoder(config)
+        elif config.model == "vit":
+            encoder = VitEncoder(config)
+        else:
+            encoder = SparshEncoder(config)
+        self.encoder = encoder
+        self.head = DiTHead(
+            dim=config.dim,
+            heads=config.heads,
+            hidden=config.mlp_hidden,
+            depth=config.depth,
+            horizon=config.horizon,
+            action_dim=config.action_dim,
+            time_dim=config.time_dim,
+            time_hidden=config.time_hidden,
+            time_scale=config.time_scale,
+        )
+
+    # --- bookkeeping -----------------------------------------------------------------------
+    def count_parameters(self) -> dict[str, int]:
+        """Trainable parameters: ``perception`` (encoder), ``head`` and ``total``."""
+        perc = sum(p.numel() for p in self.encoder.parameters() if p.requires_grad)
+        head = sum(p.numel() for p in self.head.parameters() if p.requires_grad)
+        return {"perception": perc, "head": head, "total": perc + head}
+
+    def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
+        """``encoder`` and ``head`` parameters (the paper trains them at 1e-5 and 1e-4)."""
+        return {"encoder": list(self.encoder.parameters()), "head": list(self.head.parameters())}
+
+    def _sensors(self, sensors: tuple[str, ...] | None) -> tuple[str, ...]:
+        if sensors is None:
+            return self.config.sensors
+        missing = [s for s in sensors if s not in self.encoder.sensors]
+        if missing:
+            raise ConfigError(f"model has no branch for {missing}", field="sensors")
+        return tuple(s for s in self.encoder.sensors if s in sensors)
+
+    def token_modalities(self, sensors: tuple[str, ...] | None = None) -> tuple[str, ...]:
+        """Modality of each conditioning token for ``sensors`` (default: deployed sensors)."""
+        return self.encoder.token_modalities(self._sensors(sensors))
+
+    # --- training --------------------------------------------------------------------------
+    def encode(self, obs: Mapping[str, Tensor], sensors: tuple[str, ...] | None = None) -> Tensor:
+        """Conditioning tokens (B, N, D) from ``sensors`` (default: the deployed sensors)."""
+        return self.encoder(obs, self._sensors(sensors))
+
+    def loss(
+        self,
+        batch: Mapping[str, Tensor],
+        *,
+        generator: torch.Generator | None = None,
+        sensors: tuple[str, ...] | None = None,
+    ) -> Tensor:
+        """Masked flow-matching loss of one batch (scalar).
+
+        ``sensors`` forces one sensor subset for every sample; otherwise a co-trained model drops
+        Evetac for half the batch and other models use their deployed sensors.
+        """
+        x1 = batch.get("action")
+        if x1 is None:
+            raise DataError("batch lacks 'action'", stream="action")
+        cfg = self.config
+        if tuple(x1.shape[1:]) != (cfg.horizon, cfg.action_dim):
+            raise DataError(
+                f"action has shape {tuple(x1.shape)}, "
+                f"expected (B, {cfg.horizon}, {cfg.action_dim})",
+                stream="action",
+            )
+        b = x1.shape[0]
+        dev = x1.device
+        x0 = torch.randn(x1.shape, generator=generator, device=dev, dtype=x1.dtype)
+        t = torch.rand(b, generator=generator, device=dev, dtype=x1.dtype)
+        xt, u = flow_pair(x1, x0, t)
+        if sensors is None and cfg.cotrain and b >= 2:
+            order = torch.randperm(b, generator=generator, device="cpu").to(dev)
+            groups = [(order[: b // 2], cfg.sensors), (order[b // 2 :], self.encoder.sensors)]
+            pred = torch.empty_like(x1)
+            for idx, group_sensors in groups:
+                obs = {k: v[idx] for k, v in batch.items() if k in group_sensors}
+                pred[idx] = self.head(xt[idx], t[idx], self.encode(obs, group_sensors))
+        else:
+            sensors = cfg.sensors if sensors is None else sensors
+            pred = self.head(xt, t, self.encode(batch, sensors))
+        return masked_mse(pred, u, batch.get("action_mask"))
+
+    # --- inference -------------------------------------------------------------------------
+    def _noise(self, batch: int, device: torch.device, generator: torch.Generator | None) -> Tensor:
+        shape = (batch, self.config.horizon, self.config.action_dim)
+        return torch.randn(shape, generator=generator, device=device)
+
+    @torch.no_grad()
+    def sample(
+        self,
+        obs: Mapping[str, Tensor],
+        *,
+        steps: int = 10,
+        generator: torch.Generator | None = None,
+        noise: Tensor | None = None,
+        cached: bool = True,
+        sensors: tuple[str, ...] | None = None,
+    ) -> Tensor:
+        """Normalised action chunk (B, H, d_a) by ``steps`` Euler steps from noise.
+
+        ``cached`` (default) computes the conditioning keys/values and the time modulations once;
+        ``cached=False`` is the plain reference path (same result within float rounding).
+        """
+        return self._sample(obs, steps, generator, noise, cached, sensors, None)[0]
+
+    @torch.no_grad()
+    def sample_with_attention(
+        self,
+        obs: Mapping[str, Tensor],
+        *,
+        steps: int = 10,
+        generator: torch.Generator | None = None,
+        noise: Tensor | None = None,
+        capture_steps: str = "last",
+        sensors: tuple[str, ...] | None = None,
+    ) -> tuple[Tensor, AttentionCapture]:
+        """Like ``sample`` and also the cross-attention weights of ``capture_steps``
+        (``"last"`` Euler step or ``"all"``)."""
+        if capture_steps not in ("last", "all"):
+            raise ConfigError("must be 'last' or 'all'", field="capture_steps")
+        which = tuple(range(steps)) if capture_steps == "all" else (steps - 1,)
+        return self._sample(obs, steps, generator, noise, True, sensors, which)  # type: ignore[return-value]
+
+    def _sample(
+        self,
+        obs: Mapping[str, Tensor],
+        steps: int,
+        generator: torch.Generator | None,
+        noise: Tensor | None,
+        cached: bool,
+        sensors: tuple[str, ...] | None,
+        capture_at: tuple[int, ...] | None,
+    ) -> tuple[Tensor, AttentionCapture | None]:
+        sensors = self._sensors(sensors)
+        cond = self.encoder(obs, sensors)
+        x0 = self._noise(cond.shape[0], cond.device, generator) if noise is None else noise
+        captured: list[list[Tensor]] = []
+
+        def capture_list(step: int) -> list[Tensor] | None:
+            if capture_at is None or step not in capture_at:
+                return None
+            captured.append([])
+            return captured[-1]
+
+        if cached:
+            cache = self.head.prepare(cond, euler_times(steps, device=cond.device))
+
+            def velocity(x: Tensor, t: Tensor, step: int) -> Tensor:
+                return self.head.forward_cached(x, step, cache, capture_list(step))
+
+        else:
+
+            def velocity(x: Tensor, t: Tensor, step: int) -> Tensor:
+                return self.head(x, t, cond, capture_list(step))
+
+        actions = euler_integrate(velocity, x0, steps)
+        if capture_at is None:
+            return actions, None
+        weights = torch.stack([torch.stack(layers) for layers in captured])
+        return actions, AttentionCapture(
+            weights, capture_at, self.encoder.token_modalities(sensors)
+        )
+
+    # --- deployment ------------------------------------------------------------------------
+    def deployed(self) -> MitasPolicy:
+        """The policy as deployed: for a co-trained model, a copy without the Evetac branch."""
+        cfg = with_sensors(self.config, self.config.sensors, cotrain=False)
+        out = MitasPolicy(cfg)
+        own = self.state_dict()
+        out.load_state_dict({k: own[k] for k in out.state_dict()}, strict=True)
+        return out.train(self.training)

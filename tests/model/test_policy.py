@@ -1,0 +1,164 @@
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+import torch
+
+from mitas_data.errors import ConfigError, DataError
+from mitas_data.model import MitasPolicy, ModelConfig, build_model, preset
+
+from .conftest import make_batch, perturb_zero_init
+from .test_params import PAPER
+
+SMALL_SPARSH: dict[str, Any] = {
+    "dim": 32,
+    "heads": 4,
+    "depth": 2,
+    "time_dim": 16,
+    "time_hidden": 32,
+    "sparsh_uni_depth": 1,
+    "sparsh_fusion_depth": 2,
+    "sparsh_mlp_hidden": 32,
+    "sparsh_evetac_width": 8,
+    "vit_depth": 1,
+    "vit_mlp_hidden": 32,
+}
+
+
+@pytest.mark.parametrize(("model", "sensors", "cotrain"), [row[:3] for row in PAPER])
+def test_full_size_shapes(model: str, sensors: str, cotrain: bool) -> None:
+    policy = build_model(preset(model, sensors=sensors, cotrain=cotrain)).eval()
+    batch = make_batch(1)
+    with torch.no_grad():
+        cond = policy.encode(batch)
+    assert cond.shape == (1, policy.config.tokens_per_obs(), 256)
+    actions = policy.sample(batch, steps=2, generator=torch.Generator().manual_seed(0))
+    assert actions.shape == (1, 16, 4)
+
+
+@pytest.mark.parametrize("sensors", ["V", "G", "E", "V+G", "V+E", "G+E", "V+G+E"])
+def test_tiny_every_sensor_subset(sensors: str) -> None:
+    policy = build_model(preset("tiny", sensors=sensors))
+    batch = make_batch(2)
+    loss = policy.loss(batch, generator=torch.Generator().manual_seed(0))
+    assert loss.shape == () and torch.isfinite(loss)
+    actions = policy.sample(batch, steps=3)
+    assert actions.shape == (2, 16, 4)
+    assert policy.encode(batch).shape == (2, policy.config.tokens_per_obs(), 64)
+
+
+def test_only_configured_keys_are_required() -> None:
+    policy = build_model(preset("tiny", sensors="V+G"))
+    batch = make_batch(2)
+    del batch["evetac"]
+    policy.sample(batch, steps=1)
+    del batch["gelsight"]
+    with pytest.raises(DataError) as err:
+        policy.sample(batch, steps=1)
+    assert err.value.stream == "gelsight"
+    with pytest.raises(ConfigError):
+        policy.sample(make_batch(1), sensors=("evetac",))  # no Evetac branch
+
+
+def test_loss_falls_when_overfitting_tiny_batch() -> None:
+    torch.manual_seed(0)
+    policy = build_model(preset("tiny", sensors="V+G+E"))
+    batch = make_batch(4)
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+
+    def draw() -> torch.Generator:  # the same noise and flow times every step: a fixed tiny set
+        return torch.Generator().manual_seed(123)
+
+    def eval_loss() -> float:
+        with torch.no_grad():
+            return policy.loss(batch, generator=draw()).item()
+
+    before = eval_loss()
+    for _ in range(30):
+        loss = policy.loss(batch, generator=draw())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = eval_loss()
+    assert after < 0.3 * before, (before, after)
+
+
+def test_cached_path_equals_reference_full_size() -> None:
+    policy = build_model(preset("mitas")).eval()
+    perturb_zero_init(policy)
+    batch = make_batch(2, seed=3)
+    noise = torch.randn(2, 16, 4, generator=torch.Generator().manual_seed(5))
+    fast = policy.sample(batch, steps=10, noise=noise)
+    ref = policy.sample(batch, steps=10, noise=noise, cached=False)
+    assert (fast - ref).abs().max().item() < 1e-5
+    assert (fast - noise).abs().max().item() > 1e-2  # the head does something
+
+
+def _cotrain_check(policy: MitasPolicy) -> None:
+    perturb_zero_init(policy, seed=1)
+    dep = policy.deployed()
+    assert "evetac" not in dep.encoder.sensors
+    batch = make_batch(4, seed=2)
+    no_e = {k: v for k, v in batch.items() if k != "evetac"}
+    noise = torch.randn(4, 16, 4, generator=torch.Generator().manual_seed(0))
+    a = policy.sample(no_e, noise=noise)
+    b = dep.sample(no_e, noise=noise)
+    assert (a - b).abs().max().item() < 1e-5
+    la = policy.loss(no_e, generator=torch.Generator().manual_seed(0), sensors=dep.config.sensors)
+    lb = dep.loss(no_e, generator=torch.Generator().manual_seed(0))
+    assert abs(la.item() - lb.item()) < 1e-5
+
+
+def test_cotrained_mitas_without_evetac_equals_deployed() -> None:
+    _cotrain_check(build_model(preset("mitas", sensors="V+G", cotrain=True)).eval())
+
+
+def test_cotrained_sparsh_without_evetac_equals_deployed() -> None:
+    cfg = ModelConfig(model="sparsh-x", sensors=("wrist", "gelsight"), cotrain=True, **SMALL_SPARSH)
+    _cotrain_check(build_model(cfg).eval())
+
+
+def test_cotrain_loss_drops_evetac_for_half_the_batch() -> None:
+    policy = build_model(preset("tiny", sensors="V+G", cotrain=True))
+    perturb_zero_init(policy, seed=4)
+    b = 6
+    batch = make_batch(b, seed=1)
+    seed = 7
+    # replicate the documented draw order: x0, t, then the permutation whose first half drops E
+    g = torch.Generator().manual_seed(seed)
+    torch.randn(b, 16, 4, generator=g)
+    torch.rand(b, generator=g)
+    order = torch.randperm(b, generator=g)
+    dropped, kept = order[: b // 2], order[b // 2 :]
+    base = policy.loss(batch, generator=torch.Generator().manual_seed(seed))
+    changed = dict(batch)
+    changed["evetac"] = batch["evetac"].clone()
+    changed["evetac"][dropped] = torch.rand(b // 2, 1, 16, 120, 160) - 0.5
+    same = policy.loss(changed, generator=torch.Generator().manual_seed(seed))
+    assert torch.equal(base, same)  # dropped samples never see their Evetac input
+    changed["evetac"][kept] = torch.rand(b - b // 2, 1, 16, 120, 160) - 0.5
+    other = policy.loss(changed, generator=torch.Generator().manual_seed(seed))
+    assert not torch.equal(base, other)  # the other half does
+
+
+@pytest.mark.parametrize("name", ["mitas", "sparsh-x", "vit"])
+def test_attention_weights_sum_to_one(name: str) -> None:
+    if name == "mitas":
+        policy = build_model(preset("tiny"))
+    else:
+        sensors = ("wrist",) if name == "vit" else ("wrist", "gelsight", "evetac")
+        policy = build_model(ModelConfig(model=name, sensors=sensors, **SMALL_SPARSH))  # type: ignore[arg-type]
+    perturb_zero_init(policy, seed=2)
+    batch = make_batch(2)
+    noise = torch.randn(2, 16, 4)
+    actions, cap = policy.sample_with_attention(batch, steps=4, noise=noise, capture_steps="all")
+    n = policy.config.tokens_per_obs()
+    assert cap.weights.shape == (4, policy.config.depth, 2, policy.config.heads, 16, n)
+    assert torch.allclose(cap.weights.sum(-1), torch.ones(()), atol=1e-5)
+    assert len(cap.modality) == n and cap.steps == (0, 1, 2, 3)
+    mass = sum(cap.per_modality().values())
+    assert torch.allclose(mass, torch.ones(()), atol=1e-5)  # type: ignore[arg-type]
+    assert (actions - policy.sample(batch, steps=4, noise=noise)).abs().max().item() < 1e-5
+    _, last = policy.sample_with_attention(batch, steps=4, noise=noise)
+    assert last.steps == (3,) and last.weights.shape[0] == 1
