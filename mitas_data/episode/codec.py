@@ -111,12 +111,21 @@ def decode_image(schema: str, data: bytes) -> tuple[int, np.ndarray]:
 # --- events ---------------------------------------------------------------------------------
 
 
+def event_base(stamp_ns: int) -> int:
+    """Time the packed event offsets count from: the packet stamp floored to a microsecond."""
+    return (int(stamp_ns) // 1000) * 1000
+
+
 def encode_events(t_ns: int, events: np.ndarray, *, frame_id: str) -> bytes:
-    """Events (``EVENT_DTYPE``, all ``t`` in [t_ns, t_ns + 100 ms)) → ``foxglove.PointCloud``."""
+    """Events (``EVENT_DTYPE``, all ``t`` in [t_ns, t_ns + 100 ms)) → ``foxglove.PointCloud``.
+
+    Packed times are whole microseconds after the stamp floored to a microsecond, so events
+    stamped on whole microseconds (as a DVS gives them) round-trip exactly.
+    """
     packed = np.empty(len(events), PACKED_EVENT_DTYPE)
     packed["x"] = events["x"]
     packed["y"] = events["y"]
-    packed["t"] = (events["t"] - t_ns) // 1000
+    packed["t"] = (events["t"] - event_base(t_ns)) // 1000
     packed["p"] = events["p"]
     msg = PointCloud(
         frame_id=frame_id, point_stride=PACKED_EVENT_DTYPE.itemsize, data=packed.tobytes()
@@ -132,7 +141,7 @@ def encode_events(t_ns: int, events: np.ndarray, *, frame_id: str) -> bytes:
 def decode_events(data: bytes) -> tuple[int, np.ndarray]:
     """``foxglove.PointCloud`` with the mitas event layout → (stamp ns, ``EVENT_DTYPE`` array).
 
-    Absolute event times are the stamp plus the packed microsecond offset.
+    Absolute event times are the stamp floored to a microsecond plus the packed offset.
     """
     msg = PointCloud.FromString(data)
     layout = tuple((f.name, f.offset, f.type) for f in msg.fields)
@@ -143,7 +152,7 @@ def decode_events(data: bytes) -> tuple[int, np.ndarray]:
     packed = np.frombuffer(msg.data, PACKED_EVENT_DTYPE)
     t0 = stamp_ns(msg)
     events = np.empty(len(packed), EVENT_DTYPE)
-    events["t"] = packed["t"].astype(np.int64) * 1000 + t0
+    events["t"] = packed["t"].astype(np.int64) * 1000 + event_base(t0)
     events["x"] = packed["x"]
     events["y"] = packed["y"]
     events["p"] = packed["p"]

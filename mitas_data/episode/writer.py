@@ -71,8 +71,11 @@ class EpisodeWriter:
         calibration: free-form ``<sensor>.<name>`` → value strings (``mitas.calibration``).
         overwrite: replace an existing episode (or leftover ``.partial``) at ``path``.
         jpeg_quality: JPEG quality of the wrist stream, 1–100.
-        flush_interval_s: close the open chunk after this much log time or wall time, s.
-        chunk_size: close a chunk once it holds this many bytes.
+        flush_interval_s: write the buffered chunks after this much log time, s.
+        chunk_size: write a stream's chunk early once it holds this many bytes.
+        compression: chunk compression per stream, ``none``, ``lz4`` or ``zstd`` (default
+            :data:`DEFAULT_COMPRESSION`: only the integrated event images, which are mostly
+            the 127 grey, are compressed; JPEG and sensor noise gain little and cost CPU).
         flush_on_wall_time: also flush after ``flush_interval_s`` of wall time (for live rigs;
             off makes chunking depend on the data alone, so equal input gives equal bytes).
     """
@@ -87,8 +90,9 @@ class EpisodeWriter:
         overwrite: bool = False,
         jpeg_quality: int = 90,
         flush_interval_s: float = 1.0,
-        chunk_size: int = 4 * 1024 * 1024,
+        chunk_size: int = 8 * 1024 * 1024,
         flush_on_wall_time: bool = False,
+        compression: Mapping[str, str] | None = None,
     ) -> None:
         self.path = Path(path)
         self.partial = partial_path(self.path)
@@ -111,7 +115,14 @@ class EpisodeWriter:
             raise EpisodeWriteError(
                 f"cannot write here: {err.strerror}", path=self.partial
             ) from err
-        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        comp = {**DEFAULT_COMPRESSION, **(compression or {})}
+        bad = {k: v for k, v in comp.items() if k not in STREAMS or v not in _COMPRESSION}
+        if bad:
+            raise EpisodeWriteError(f"bad compression setting(s) {bad}", path=self.path)
+        self._compression = {k: _COMPRESSION[v] for k, v in comp.items()}
+        self._chunk_size = chunk_size
+        # chunks are closed by flush() only, one per stream (see _write_chunks)
+        self._mcap = McapWriter(self._file, chunk_size=1 << 62, compression=CompressionType.NONE)
         self._mcap.start(profile=PROFILE, library=f"mitas {__version__}")
         self._mcap.add_metadata(EPISODE_RECORD, info.to_record())
         self._mcap.add_metadata(SENSORS_RECORD, sensors_to_record(sensors))
@@ -131,6 +142,8 @@ class EpisodeWriter:
         self._last: dict[str, int] = {}
         self._shapes: dict[str, tuple[int, ...]] = {}
         self.counts: dict[str, int] = {}
+        self._pending: dict[str, list[tuple[int, bytes, int, int]]] = {}
+        self._pending_bytes: dict[str, int] = {}
         self._first_ns: int | None = None
         self._last_ns: int | None = None
         self._outcome: dict[str, str] | None = None
@@ -190,11 +203,12 @@ class EpisodeWriter:
         return t
 
     def _add(self, stream: str, t: int, data: bytes, publish: int) -> None:
-        channel = self._channel(stream)
+        self._channel(stream)
         seq = self.counts.get(stream, 0)
-        self._mcap.add_message(
-            channel_id=channel, log_time=t, data=data, publish_time=publish, sequence=seq
-        )
+        self._pending.setdefault(stream, []).append((t, data, publish, seq))
+        size = self._pending_bytes[stream] = self._pending_bytes.get(stream, 0) + len(data)
+        if size >= self._chunk_size:
+            self._write_chunks([stream])
         self.counts[stream] = seq + 1
         self._last[stream] = t
         self._first_ns = t if self._first_ns is None else min(self._first_ns, t)
@@ -213,8 +227,22 @@ class EpisodeWriter:
             self._flush_wall = now
 
     def flush(self) -> None:
-        """Close the open chunk and push it to the operating system."""
-        self._mcap.flush()
+        """Write every buffered message, one chunk per stream, and push it to the OS."""
+        self._write_chunks(list(self._pending))
+
+    def _write_chunks(self, streams: list[str]) -> None:
+        for stream in streams:
+            messages = self._pending.pop(stream, [])
+            self._pending_bytes.pop(stream, None)
+            if not messages:
+                continue
+            _set_compression(self._mcap, self._compression.get(stream, CompressionType.NONE))
+            channel = self._channels[stream]
+            for t, data, publish, seq in messages:
+                self._mcap.add_message(
+                    channel_id=channel, log_time=t, data=data, publish_time=publish, sequence=seq
+                )
+            self._mcap.flush()  # closes this stream's chunk
 
     def _check_shape(self, stream: str, t: int, shape: tuple[int, ...]) -> None:
         first = self._shapes.setdefault(stream, shape)
@@ -363,6 +391,7 @@ class EpisodeWriter:
             outcome.setdefault("duration_s", f"{(self._last_ns - self._first_ns) / 1e9:.6f}")
         for stream, n in sorted(self.counts.items()):
             outcome.setdefault(f"count.{stream}", str(n))
+        self.flush()
         self._mcap.add_metadata(OUTCOME_RECORD, outcome)
         self._mcap.finish()
         self._file.flush()
@@ -386,6 +415,21 @@ class EpisodeWriter:
         outcome.update(aborted="true", abort_reason=reason[:500])
         self._finish(outcome)
         return self.partial
+
+
+#: Chunk compression per stream unless the caller says otherwise (others: none).
+DEFAULT_COMPRESSION: dict[str, str] = {"evetac_frames": "zstd"}
+_COMPRESSION = {
+    "none": CompressionType.NONE,
+    "lz4": CompressionType.LZ4,
+    "zstd": CompressionType.ZSTD,
+}
+
+
+def _set_compression(writer: McapWriter, kind: CompressionType) -> None:
+    """Compression of the next chunk. mcap 1.6 has one setting per file; the writer reads it
+    when it closes a chunk, so switching it between chunks gives per-stream compression."""
+    writer._Writer__compression = kind  # type: ignore[attr-defined]
 
 
 def _publish(t: int, publish_ns: int | None) -> int:

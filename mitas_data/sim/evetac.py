@@ -12,6 +12,7 @@ import numpy as np
 from mitas_data.episode.spec import EVENT_DTYPE
 from mitas_data.sim.config import EvetacConfig
 
+NS_PER_MS_DEFAULT = 1_000_000
 _FIXED_PATTERN_SEED = 0x5EE7AC  # per-pixel threshold spread belongs to the sensor, not the episode
 
 
@@ -94,61 +95,73 @@ class EventCamera:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Events from renders ``logs`` (S, A) at times ``t`` (S,) ns of pixels ``pix`` (A,).
 
-        The previous render of each pixel is ``self.level``, taken at ``t[0] - dt``; crossings are
-        interpolated linearly between renders. Returns (t ns, pixel, polarity) unsorted.
+        The previous render of each pixel is ``self.level``, taken at ``t[0] - dt``. The
+        reference moves by one threshold per crossing (a clamp per render; the prefix of clamps
+        is an associative scan, so all renders are processed at once); crossing times are
+        interpolated linearly between renders; a pixel fires at most once per refractory period
+        (later crossings wait, and are lost if the wait passes the last render). Returns
+        (t ns, pixel, polarity), unsorted.
         """
         cfg = self.cfg
-        dt = int(t[1] - t[0]) if len(t) > 1 else cfg.refractory_ns * 2
-        max_n = max(1, dt // cfg.refractory_ns)
-        # a pixel fires first when it leaves +-thr around its reference: others cannot fire now
+        s_len = len(t)
+        dt = int(t[1] - t[0]) if s_len > 1 else NS_PER_MS_DEFAULT
         thr_all = self.threshold[pix]
-        hot = (np.abs(logs - self.ref[pix][None]) >= thr_all[None]).any(axis=0)
-        sel = np.flatnonzero(hot)
+        ref_all = self.ref[pix]
+        hot = np.flatnonzero((np.abs(logs - ref_all[None]) >= thr_all[None]).any(axis=0))
         prev_all = self.level[pix]
         self.level[pix] = logs[-1]
-        if sel.size == 0:
+        if hot.size == 0:
             e = np.empty(0, np.int64)
             return e, e.copy(), np.empty(0, np.uint8)
-        pix, logs = pix[sel], logs[:, sel]
-        ref, prev = self.ref[pix], prev_all[sel]
-        last, thr = self.last_t[pix], thr_all[sel]
-        out_t, out_i, out_p = [], [], []
-        for k in range(len(t)):
-            cur = logs[k]
-            diff = cur - ref
-            n = np.floor(np.abs(diff) / thr)
-            fire = np.nonzero(n > 0)[0]
-            if fire.size:
-                nf = np.minimum(n[fire], max_n).astype(np.int64)
-                sgn = np.sign(diff[fire])
-                step = cur[fire] - prev[fire]
-                t0 = int(t[k]) - dt
-                # fraction of the interval at which the first crossing happens
-                lvl = ref[fire] + sgn * thr[fire]
-                gap = lvl - prev[fire]
-                # fraction of the interval at the first crossing (0 if owed from before)
-                past = sgn * gap <= 0
-                first = np.where(past, 0.0, gap / np.where(past, 1.0, step))
-                first = np.clip(first, 0.0, 1.0)
-                t_first = t0 + (first * dt).astype(np.int64)
-                t_first = np.maximum(t_first, last[fire] + cfg.refractory_ns)
-                ok = t_first < int(t[k])
-                fire, nf, sgn, t_first = fire[ok], nf[ok], sgn[ok], t_first[ok]
-                if fire.size:
-                    rep = np.repeat(np.arange(fire.size), nf)
-                    j = np.arange(rep.size) - np.repeat(np.cumsum(nf) - nf, nf)
-                    te = np.minimum(t_first[rep] + j * cfg.refractory_ns, int(t[k]) - 1)
-                    out_t.append(te)
-                    out_i.append(pix[fire[rep]])
-                    out_p.append((sgn[rep] > 0).astype(np.uint8))
-                    ref[fire] += sgn * nf * thr[fire]
-                    last[fire] = t_first + (nf - 1) * cfg.refractory_ns
-            prev = cur
-        self.ref[pix], self.last_t[pix] = ref, last
-        if not out_t:
+        pix, thr, ref = pix[hot], thr_all[hot], ref_all[hot]
+        y = (logs[:, hot] - ref[None]) / thr[None]  # (S, A) in thresholds above the reference
+        y_prev = np.concatenate([((prev_all[hot] - ref) / thr)[None], y[:-1]], axis=0)
+        lo, hi = np.floor(y), np.ceil(y)
+        d = 1
+        while d < s_len:  # Hillis-Steele scan: P_k = f_k o P_{k-d}
+            lo_prev, hi_prev = lo[:-d].copy(), hi[:-d].copy()
+            lo_k, hi_k = lo[d:].copy(), hi[d:].copy()
+            lo[d:] = np.clip(lo_prev, lo_k, hi_k)
+            hi[d:] = np.clip(hi_prev, lo_k, hi_k)
+            d *= 2
+        q = np.clip(0.0, lo, hi)  # reference level after each render (thresholds)
+        q_prev = np.concatenate([np.zeros((1, q.shape[1])), q[:-1]], axis=0)
+        n = (q - q_prev).astype(np.int64)
+        kk, aa = np.nonzero(n)
+        self.ref[pix] = ref + q[-1] * thr
+        if kk.size == 0:
             e = np.empty(0, np.int64)
             return e, e.copy(), np.empty(0, np.uint8)
-        return np.concatenate(out_t), np.concatenate(out_i), np.concatenate(out_p)
+        cnt = np.abs(n[kk, aa])
+        sgn = np.sign(n[kk, aa])
+        rep = np.repeat(np.arange(kk.size), cnt)
+        j = np.arange(rep.size) - np.repeat(np.cumsum(cnt) - cnt, cnt) + 1
+        k_e, a_e, s_e = kk[rep], aa[rep], sgn[rep]
+        level = q_prev[k_e, a_e] + s_e * j
+        y0, y1 = y_prev[k_e, a_e], y[k_e, a_e]
+        span = np.where(np.abs(y1 - y0) > 1e-9, y1 - y0, 1.0)
+        frac = np.clip((level - y0) / span, 0.0, 1.0 - 1e-9)
+        te = t[k_e] - dt + (frac * dt).astype(np.int64)
+        # refractory: per pixel, t'_i = max(t_i, t'_{i-1} + R) = i R + cummax(t_j - j R)
+        order = np.lexsort((te, a_e))
+        te, a_e, s_e = te[order], a_e[order], s_e[order]
+        first = np.r_[True, a_e[1:] != a_e[:-1]]
+        grp_start = np.flatnonzero(first)
+        rank = np.arange(te.size) - np.repeat(grp_start, np.diff(np.r_[grp_start, te.size]))
+        r_ns = cfg.refractory_ns
+        t_base = int(t[0]) - dt  # relative times keep the group offsets far from overflow
+        rel = te - t_base
+        last_rel = np.maximum(self.last_t[pix][a_e] - t_base, -(10**9))
+        base = np.maximum(rel - rank * r_ns, last_rel + r_ns)
+        off = np.cumsum(first) * np.int64(10**12)  # per-pixel groups: cummax must not leak
+        tk = np.maximum.accumulate(base + off) - off + rank * r_ns + t_base
+        keep = tk < t[-1]
+        tk, a_k, s_k = tk[keep], a_e[keep], s_e[keep]
+        if tk.size:
+            last = np.full(pix.size, np.iinfo(np.int64).min // 2, np.int64)
+            np.maximum.at(last, a_k, tk)
+            self.last_t[pix] = np.maximum(self.last_t[pix], last)
+        return tk, pix[a_k], (s_k > 0).astype(np.uint8)
 
     def pending(self, pix: np.ndarray) -> np.ndarray:
         """Pixels still owing events (|level - ref| >= threshold, held back by refractoriness)."""
@@ -168,7 +181,11 @@ def noise_events(
 
 
 def to_event_array(t: np.ndarray, pix: np.ndarray, pol: np.ndarray, width: int) -> np.ndarray:
-    """Structured ``EVENT_DTYPE`` array sorted by time (stable, so equal times keep pixel order)."""
+    """Structured ``EVENT_DTYPE`` array sorted by time (stable, so equal times keep pixel order).
+
+    Times are floored to whole microseconds, the resolution of a real DVS (and of the format).
+    """
+    t = (np.asarray(t, np.int64) // 1000) * 1000
     order = np.lexsort((pix, t))
     ev = np.empty(len(t), EVENT_DTYPE)
     ev["t"] = t[order]

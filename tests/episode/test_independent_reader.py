@@ -49,7 +49,8 @@ SCHEMAS = {
     "/action": "mitas.v1.Action",
     "/gripper": "mitas.v1.Gripper",
 }
-# Independent statement of the packed event layout: x u16, y u16, t u32 (µs after stamp), p u8.
+# Independent statement of the packed event layout: x u16, y u16, t u32 (µs after the stamp
+# floored to a whole µs), p u8.
 PACKED = np.dtype([("x", "<u2"), ("y", "<u2"), ("t", "<u4"), ("p", "u1")])
 EVENT_LAYOUT = [
     {"name": "x", "offset": 0, "type": "UINT16"},
@@ -141,7 +142,9 @@ def write_episode(path: Path, *, duration_s: float = 2.0, seed: int = 0) -> Writ
             elif s == "evetac":
                 n = 0 if k % 7 == 0 else int(rng.integers(0, 400))  # some empty packets
                 ev = np.zeros(n, EVENT_DTYPE)
-                ev["t"] = pub + np.sort(rng.integers(0, 1000, n)) * 1000  # µs resolution
+                # whole microseconds (a DVS's resolution), after a stamp that is not
+                base = pub // 1000 * 1000
+                ev["t"] = base + (1 + np.sort(rng.integers(0, 999, n))) * 1000
                 ev["x"] = rng.integers(0, SIZES["evetac"][1], n)
                 ev["y"] = rng.integers(0, SIZES["evetac"][0], n)
                 ev["p"] = rng.integers(0, 2, n)
@@ -175,7 +178,8 @@ def _sha(parts: list[bytes]) -> str:
 def check_common(js: dict[str, Any], path: Path) -> None:
     """What holds for any mitas episode, whoever wrote it."""
     assert js["profile"] == "mitas"
-    assert js["chunk_compressions"] == ["zstd"]
+    # one chunk per stream: integrated event images zstd, everything else stored as is
+    assert sorted(js["chunk_compressions"]) == ["", "zstd"]
     assert js["message_count"] == int(js["statistics_message_count"])
     assert js["message_count"] == sum(t["count"] for t in js["topics"].values())
     for topic, t in js["topics"].items():
@@ -239,7 +243,7 @@ def test_independent_reader_decodes_every_message(tmp_path: Path) -> None:
     assert c["point_strides"] == [9] and c["all_blob_multiple"] and c["pose_set"]
     assert [json.loads(layout) for layout in c["layouts"]] == [EVENT_LAYOUT]
     allev = np.concatenate([ev for _, ev in w.events])
-    rel = np.concatenate([(ev["t"] - stamp) // 1000 for stamp, ev in w.events])
+    rel = np.concatenate([(ev["t"] - stamp // 1000 * 1000) // 1000 for stamp, ev in w.events])
     assert c["points"] == len(allev)
     assert c["empty_packets"] == sum(len(ev) == 0 for _, ev in w.events) > 0
     sums = {k: int(v) for k, v in c["field_sums"].items()}
@@ -258,7 +262,7 @@ def test_independent_reader_decodes_every_message(tmp_path: Path) -> None:
     for stamp, ev in w.events:
         packed = np.empty(len(ev), PACKED)
         packed["x"], packed["y"], packed["p"] = ev["x"], ev["y"], ev["p"]
-        packed["t"] = (ev["t"] - stamp) // 1000
+        packed["t"] = (ev["t"] - stamp // 1000 * 1000) // 1000
         blobs.append(packed.tobytes())
     assert topics["/evetac"]["payload_sha256"] == _sha(blobs)
 

@@ -116,3 +116,47 @@ def test_same_input_gives_same_bytes(tmp_path) -> None:
     a = write_synthetic(tmp_path / "a.mcap", duration_s=1.0, seed=5)
     b = write_synthetic(tmp_path / "b.mcap", duration_s=1.0, seed=5)
     assert a.path.read_bytes() == b.path.read_bytes()
+
+
+def test_events_round_trip_exactly_under_a_sub_microsecond_stamp(tmp_path) -> None:
+    from mitas_data.episode import EVENT_DTYPE, EpisodeInfo, SensorInfo
+
+    stamp = T0 + 1_234_567  # not on a whole microsecond
+    ev = np.zeros(4, EVENT_DTYPE)
+    ev["t"] = stamp // 1000 * 1000 + np.array([1000, 2000, 2000, 99_000_000])
+    ev["x"], ev["y"], ev["p"] = [1, 2, 3, 4], [5, 6, 7, 8], [0, 1, 1, 0]
+    sensors = {"evetac": SensorInfo("ev", width=10, height=10, rate_hz=1000)}
+    with EpisodeWriter(
+        tmp_path / "e.mcap", info=EpisodeInfo(task="t", episode_index=0), sensors=sensors
+    ) as w:
+        w.write_events(stamp, ev)
+    with EpisodeReader(tmp_path / "e.mcap") as ep:
+        assert np.array_equal(ep.read_events(), ev)
+
+
+def test_one_chunk_per_stream_with_its_own_compression(tmp_path) -> None:
+    from mcap.reader import make_reader
+
+    w = write_synthetic(tmp_path / "ep.mcap", duration_s=2.5, compression={"gelsight": "lz4"})
+    with open(w.path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    topics = {c.id: c.topic for c in summary.channels.values()}
+    seen: dict[str, set[str]] = {}
+    for chunk in summary.chunk_indexes:
+        (channel,) = chunk.message_index_offsets  # exactly one stream per chunk
+        seen.setdefault(topics[channel], set()).add(chunk.compression)
+    assert seen["/evetac_frames"] == {"zstd"}
+    assert seen["/gelsight"] == {"lz4"}
+    assert seen["/wrist"] == seen["/evetac"] == seen["/action"] == {""}
+    # at most ~one chunk per stream per second of data
+    assert (
+        sum(
+            1
+            for c in summary.chunk_indexes
+            if topics[next(iter(c.message_index_offsets))] == "/wrist"
+        )
+        <= 3
+    )
+    with EpisodeReader(w.path) as ep:
+        assert np.array_equal(ep.read_images("gelsight").frames, np.stack(w.images["gelsight"]))

@@ -203,7 +203,8 @@ const HANDLERS = {
         const v = read(view, k * stride + f.offset);
         sum += v;
         if (f.name === "t") {
-          const tAbs = stamp + v * 1000n; // t = microseconds after the message stamp
+          // t = microseconds after the message stamp floored to a whole microsecond
+          const tAbs = (stamp / 1000n) * 1000n + v * 1000n;
           tAbsSum += tAbs;
           if (c.t_abs_min === undefined || tAbs < BigInt(c.t_abs_min)) c.t_abs_min = String(tAbs);
           if (c.t_abs_max === undefined || tAbs > BigInt(c.t_abs_max)) c.t_abs_max = String(tAbs);
