@@ -94,8 +94,7 @@ class EvetacStream:
         disp = self.displacement(ticks)
         moved = np.abs(disp - self._last[None]).max(axis=(0, 2)) > cfg.render_epsilon_px
         pat = self.pattern
-        pending = self.camera.pending(pat.pix).any(axis=1)
-        dots = np.flatnonzero(moved | pending)
+        dots = np.flatnonzero(moved)
         parts_t, parts_i, parts_p = [], [], []
         if dots.size:
             logs = pat.log_patches(disp[:, dots], dots).reshape(len(t), -1)

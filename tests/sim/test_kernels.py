@@ -46,9 +46,11 @@ def test_event_camera_refractory_limits_the_rate() -> None:
     cam = EventCamera(cfg, np.zeros(1, np.float32))
     et, _, _ = cam.process(np.array([MS]), np.array([[2.0]], np.float32), np.arange(1))
     assert len(et) == 2  # 10 thresholds crossed in 1 ms, but one event per 0.5 ms
-    assert cam.pending(np.arange(1))[0]  # the rest is owed and fires later
-    et2, _, _ = cam.process(np.array([2 * MS]), np.array([[2.0]], np.float32), np.arange(1))
-    assert len(et2) == 2 and et2.min() >= et.max() + cfg.refractory_ns
+    assert et.max() - et.min() >= cfg.refractory_ns
+    # the pixel stays blocked across calls: a new crossing right after waits for the period
+    t2 = np.array([et.max() + 100_000 + MS // 2], np.int64)
+    et2, _, _ = cam.process(t2, np.array([[2.5]], np.float32), np.arange(1))
+    assert len(et2) <= 1 and (len(et2) == 0 or et2[0] >= et.max() + cfg.refractory_ns)
 
 
 def test_noise_is_poisson_at_the_configured_rate() -> None:

@@ -27,7 +27,7 @@ class GraspConfig:
     shear_stiffness_n_per_mm: float = 8.0  # gel + pad tangential stiffness
     rot_stiffness_nmm_per_rad: float = 4000.0
     friction: float = 0.8  # object / gel Coulomb friction
-    torque_radius_mm: float = 4.0  # effective radius of the pad contact for torsional friction
+    torque_radius_mm: float = 3.2  # effective radius of the pad contact for torsional friction
     robot_stiffness_n_per_mm: float = 1.0  # Cartesian impedance of the arm
     vib_freq_hz: float = 180.0  # dominant mode of finger + object (pins, stick-slip)
     vib_damping: float = 0.06

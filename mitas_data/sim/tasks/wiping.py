@@ -1,10 +1,13 @@
 """Board wiping: press a felt eraser, held with a random in-hand tilt, along a marked line.
 
-The whiteboard is a wall (normal -x). The felt face (50 x 30 mm, 2 N/mm) compresses; a point of
-the line is wiped when the face passes over it with local compression >= 1.25 mm (too little
-force leaves the mark). The board's friction and an uncorrected tilt (edge loading) put a torque
-on the grasp: past 60 % of its friction limit the grasp micro-slips (event bursts, no visible
-pose change), past 100 % it slips (the imprint rotates), past 20 deg the eraser is lost.
+The whiteboard is a wall (normal -x). The felt face (50 x 30 mm, 4.5 mm thick, 2 N/mm)
+compresses; ink wears off by Archard's law (pressure x sliding distance): a point of the line
+is wiped once it has had the dose of a full face pass at 2.5 N (too little force leaves the
+mark). An uncorrected in-hand tilt crushes the felt at one edge until the block's hard edge
+drags on the board (the arm yields, force and friction jump).
+Friction and edge loading put a torque on the grasp: past 60 % of its friction limit the grasp
+micro-slips (event bursts, no visible pose change), past 100 % it slips (the imprint rotates;
+kinetic friction is lower, so a slip tends to run on), past 8 deg the eraser is lost.
 Success: >= 90 % of the line wiped without the eraser slipping out.
 """
 
@@ -22,37 +25,36 @@ FACE_X_MM = 48.0  # felt face along the object axis
 FACE_W_MM = 50.0
 FACE_H_MM = 30.0
 FELT_N_PER_MM = 2.0  # whole face, uniform compression
-WIPE_COMPRESSION_MM = 1.25
+WIPE_DOSE_N = 2.5  # a point is wiped after a full face pass at 2.5 N (Archard wear dose)
+FELT_MM = 4.5  # felt thickness: beyond this the block's hard edge meets the board
+HARD_FRICTION = 0.5  # plastic edge on the board
+KINETIC_RATIO = 0.7  # kinetic / static friction of the grasp
 BOARD_FRICTION = 0.3
 LINE_LEN_MM = 120.0
 LINE_BINS = 240
-SLIP_OUT_RAD = math.radians(20.0)
+SLIP_OUT_RAD = math.radians(8.0)  # gross slip beyond this loses the grasp
 SUCCESS_COVERAGE = 0.9
 BOARD_X_MM = 450.0
 TARGET_FORCE_N = 5.0
 
 
-def _contact(c0: float, a: float) -> tuple[float, float, float, float]:
+def _contact(c0: float, a: float) -> tuple[float, float]:
     """Felt contact for centre compression ``c0`` mm and face slope ``a`` (compression = c0 - a s).
 
-    Returns (force N, moment N mm about the face centre along the face, s_lo, s_hi) where
-    [s_lo, s_hi] is the span (mm along the face) compressed beyond the wiping threshold.
+    Returns (force N, moment N mm about the face centre, along the face).
     """
     h = FACE_W_MM / 2
     kp = FELT_N_PER_MM / FACE_W_MM
-
-    def span(thr: float) -> tuple[float, float]:
-        if abs(a) < 1e-9:
-            return (-h, h) if c0 > thr else (0.0, 0.0)
-        edge = (c0 - thr) / a
+    if abs(a) < 1e-9:
+        lo, hi = (-h, h) if c0 > 0 else (0.0, 0.0)
+    else:
+        edge = c0 / a
         lo, hi = (-h, min(h, edge)) if a > 0 else (max(-h, edge), h)
-        return (lo, hi) if hi > lo else (0.0, 0.0)
-
-    lo, hi = span(0.0)
+        if hi <= lo:
+            return 0.0, 0.0
     f = kp * ((c0 * hi - a * hi * hi / 2) - (c0 * lo - a * lo * lo / 2))
     m = kp * ((c0 * hi * hi / 2 - a * hi**3 / 3) - (c0 * lo * lo / 2 - a * lo**3 / 3))
-    wlo, whi = span(WIPE_COMPRESSION_MM)
-    return f, m, wlo, whi
+    return f, m
 
 
 class Wiping(Task):
@@ -79,10 +81,13 @@ class Wiping(Task):
         self.in_hand = self.in_hand0 = in_hand
         self.shear, self.micro, self.force_n = (0.0, 0.0, 0.0), 0.0, 0.0
         self.osc.q = self.osc.v = 0.0
-        self.wiped = np.zeros(LINE_BINS, bool)
+        self.dose = np.zeros(LINE_BINS)  # accumulated pressure x sliding distance, N
+        self._bin_y = self.line[1] + (np.arange(LINE_BINS) + 0.5) * LINE_LEN_MM / LINE_BINS
+        self._face_y = math.nan
         self.slipped_out = False
         self.max_force = 0.0
         self.slip_rad = 0.0
+        self._sliding = False
         yaw = float(rng.uniform(-0.12, 0.12))
         fx, fy = self._face_offset(yaw, in_hand)
         self.ee = (
@@ -92,6 +97,7 @@ class Wiping(Task):
             yaw,
         )
         self._expert_phase = "approach"
+        self._press_steps = 0
 
     @staticmethod
     def _face_offset(yaw: float, ih: tuple[float, float, float]) -> tuple[float, float]:
@@ -100,35 +106,51 @@ class Wiping(Task):
 
     def tick(self, cmd: tuple[float, float, float, float], rng: np.random.Generator) -> Tick:
         prev_y = self.ee[1]
-        self.ee = cmd  # the felt is far softer than the arm: the EE tracks its command
         ox, oy, oyaw = self.object_pose(cmd)
         cx, cy = ox + FACE_X_MM * math.cos(oyaw), oy + FACE_X_MM * math.sin(oyaw)
         c0 = cx - BOARD_X_MM
         a = math.sin(oyaw)  # compression(s) = c0 - s sin(yaw) along the face
-        f, m, wlo, whi = _contact(c0, a) if c0 + FACE_W_MM / 2 * abs(a) > 0 else (0, 0, 0, 0)
+        # the felt is far softer than the arm, so the EE tracks its command, until the felt is
+        # crushed and the block's hard edge meets the board: then the arm yields
+        edge = c0 + FACE_W_MM / 2 * abs(a)
+        hard = k_hard = 0.0
+        if edge > FELT_MM:
+            hard = edge - FELT_MM
+            k_hard = self.grasp.robot_stiffness_n_per_mm * hard
+            c0 -= hard
+            cmd = (cmd[0] - hard, cmd[1], cmd[2], cmd[3])
+            cx -= hard
+        self.ee = cmd
+        f, m = _contact(c0, a) if c0 + FACE_W_MM / 2 * abs(a) > 0 else (0.0, 0.0)
         fx = fy = 0.0
         px, py = cx, cy
         if f > 0:
-            s_c = m / f  # centroid along the face
+            s_edge = -math.copysign(FACE_W_MM / 2, a) if k_hard else 0.0
+            s_c = (m + k_hard * s_edge) / (f + k_hard)  # centroid along the face
             px, py = cx - s_c * math.sin(oyaw), cy + s_c * math.cos(oyaw)
             vy = (cmd[1] - prev_y) / self.dt_s
-            fx = -f
+            fx = -(f + k_hard)
             if abs(vy) > 1.0:
-                fy = -BOARD_FRICTION * f * math.copysign(1.0, vy)
-                self.osc.kick(float(rng.normal(0.0, 4.0 * f)) * min(abs(vy) / 40.0, 2.0))
-            if abs(cmd[2] - self.line[2]) < FACE_H_MM / 2 - 3.0 and whi > wlo:
-                y0, y1 = sorted((cy + wlo * math.cos(oyaw), cy + whi * math.cos(oyaw)))
-                b0 = math.ceil((y0 - self.line[1]) / LINE_LEN_MM * LINE_BINS)
-                b1 = math.floor((y1 - self.line[1]) / LINE_LEN_MM * LINE_BINS)
-                if b1 >= b0:
-                    self.wiped[max(b0, 0) : max(min(b1 + 1, LINE_BINS), 0)] = True
+                fric = BOARD_FRICTION * f + HARD_FRICTION * k_hard
+                fy = -fric * math.copysign(1.0, vy)
+                self.osc.kick(float(rng.normal(0.0, 2.0 * f)) * min(abs(vy) / 40.0, 2.0))
+            dy = abs(cy - self._face_y)
+            if abs(cmd[2] - self.line[2]) < FACE_H_MM / 2 - 3.0 and dy > 0:
+                # Archard wear: ink removed ~ pressure x sliding distance, per point of the line
+                sf = (self._bin_y - cy) / max(math.cos(oyaw), 0.5)
+                comp = np.clip(c0 - a * sf, 0.0, FELT_MM) * (np.abs(sf) <= FACE_W_MM / 2)
+                self.dose += (FELT_N_PER_MM / FACE_W_MM) * comp * dy
+        self._face_y = cy
         if self.force_n == 0.0 and f > 0:
             self.osc.kick(-80.0)  # touch-down
         load = self.apply_load(fx, fy, px, py)
-        self.max_force = max(self.max_force, f)
-        if load > 1.0:  # gross rotational slip: the grasp yields until it holds again
+        self.max_force = max(self.max_force, f + k_hard)
+        # gross rotational slip; once sliding, kinetic friction (70 % of static) must hold it
+        limit = KINETIC_RATIO if self._sliding else 1.0
+        self._sliding = load > limit
+        if self._sliding:
             du, dv, dth = self.shear
-            excess = dth * (1.0 - 0.85 / load)
+            excess = dth * (1.0 - 0.95 * limit / load)
             u, v, th = self.in_hand
             self.in_hand = (u, v, th + excess)
             self.shear = (du, dv, dth - excess)
@@ -140,6 +162,11 @@ class Wiping(Task):
         self.incipient_slip(load, rng)
         self.osc.step()
         return self.state()
+
+    @property
+    def wiped(self) -> np.ndarray:
+        """Which bins of the line are wiped (dose of a full 2.5 N pass or more)."""
+        return self.dose >= WIPE_DOSE_N
 
     def coverage(self) -> float:
         return float(self.wiped.mean())
@@ -193,7 +220,7 @@ class Wiping(Task):
         press_x = x + comp - fx
         phase = self._expert_phase
         if phase == "approach":
-            goal = (x - 8.0 - fx, y0 - 12.0 - fy, z, yaw_goal)
+            goal = (x - 8.0 - fx, y0 - FACE_W_MM / 2 - 6.0 - fy, z, yaw_goal)
             a = self.ee_action(goal, gain=0.6, lim_mm=9.0, lim_rad=0.09)
             if (
                 max(abs(goal[0] - self.ee[0]), abs(goal[1] - self.ee[1]), abs(goal[2] - self.ee[2]))
@@ -203,13 +230,14 @@ class Wiping(Task):
                 self._expert_phase = "press"
             return a
         if phase == "press":
-            goal = (press_x, y0 - 12.0 - fy, z, yaw_goal)
+            goal = (press_x, y0 - FACE_W_MM / 2 - 6.0 - fy, z, yaw_goal)
             a = self.ee_action(goal, gain=0.7, lim_mm=1.5, lim_rad=0.02)
-            if abs(goal[0] - self.ee[0]) < 0.1:
+            self._press_steps += 1
+            if abs(goal[0] - self.ee[0]) < 0.1 or self._press_steps > 8:
                 self._expert_phase = "sweep"
             return a
         if phase == "sweep":
-            end = y0 + LINE_LEN_MM + 12.0 - fy
+            end = y0 + LINE_LEN_MM + FACE_W_MM / 2 + 6.0 - fy
             goal = (press_x, min(self.ee[1] + 3.0, end), z, yaw_goal)
             if self.ee[1] >= end - 0.1:
                 self._expert_phase = "retract"

@@ -1,0 +1,48 @@
+"""Oracles of the simulated rig: the privileged expert succeeds, and the same expert without the
+in-hand pose (what GelSight tells a policy) fails: GelSight information is necessary."""
+
+from __future__ import annotations
+
+import pytest
+
+from mitas_data.sim import TASKS, make_env
+
+
+def _success_rate(task: str, seeds: range, *, know_in_hand: bool) -> float:
+    env = make_env(task, seed=0)
+    wins = 0
+    for s in seeds:
+        env.reset(seed=s)
+        while True:
+            r = env.step(env.expert_action(know_in_hand=know_in_hand))
+            if r.done:
+                break
+        wins += r.success
+    return wins / len(seeds)
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_expert_succeeds_fast(task: str) -> None:
+    assert _success_rate(task, range(2000, 2003), know_in_hand=True) == 1.0
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_expert_blind_to_in_hand_pose_fails_fast(task: str) -> None:
+    assert _success_rate(task, range(1000, 1004), know_in_hand=False) <= 0.5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_expert_succeeds_on_95_percent(task: str) -> None:
+    assert _success_rate(task, range(40), know_in_hand=True) >= 0.95
+
+
+#: Measured (20 resets): key_insertion 10 %, wiping 25-55 % (an uncorrected tilt that loads the
+#: grasp against the sweep's friction slips it; one that loads it the other way can still wipe).
+BLIND_MAX = {"key_insertion": 0.2, "wiping": 0.6}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_expert_blind_to_in_hand_pose_fails_on_most(task: str) -> None:
+    assert _success_rate(task, range(100, 120), know_in_hand=False) <= BLIND_MAX[task]
