@@ -32,6 +32,8 @@ def perturb_zero_init(model: MitasPolicy, seed: int = 0) -> None:
                 p.copy_(torch.randn(p.shape, generator=g) * 0.05)
 
 
-@pytest.fixture(autouse=True)
-def _threads() -> None:
-    torch.manual_seed(0)
+@pytest.fixture(autouse=True, scope="session")
+def _one_thread() -> None:
+    # One intra-op thread: on a shared 2-core machine, OpenMP threads that wait on each other
+    # make small-tensor work several times slower than a single thread.
+    torch.set_num_threads(1)

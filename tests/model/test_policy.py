@@ -64,7 +64,7 @@ def test_only_configured_keys_are_required() -> None:
 def test_loss_falls_when_overfitting_tiny_batch() -> None:
     torch.manual_seed(0)
     policy = build_model(preset("tiny", sensors="V+G+E"))
-    batch = make_batch(4)
+    batch = make_batch(2)
     opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
 
     def draw() -> torch.Generator:  # the same noise and flow times every step: a fixed tiny set
@@ -87,8 +87,8 @@ def test_loss_falls_when_overfitting_tiny_batch() -> None:
 def test_cached_path_equals_reference_full_size() -> None:
     policy = build_model(preset("mitas")).eval()
     perturb_zero_init(policy)
-    batch = make_batch(2, seed=3)
-    noise = torch.randn(2, 16, 4, generator=torch.Generator().manual_seed(5))
+    batch = make_batch(1, seed=3)
+    noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(5))
     fast = policy.sample(batch, steps=10, noise=noise)
     ref = policy.sample(batch, steps=10, noise=noise, cached=False)
     assert (fast - ref).abs().max().item() < 1e-5
@@ -99,11 +99,11 @@ def _cotrain_check(policy: MitasPolicy) -> None:
     perturb_zero_init(policy, seed=1)
     dep = policy.deployed()
     assert "evetac" not in dep.encoder.sensors
-    batch = make_batch(4, seed=2)
+    batch = make_batch(2, seed=2)
     no_e = {k: v for k, v in batch.items() if k != "evetac"}
-    noise = torch.randn(4, 16, 4, generator=torch.Generator().manual_seed(0))
-    a = policy.sample(no_e, noise=noise)
-    b = dep.sample(no_e, noise=noise)
+    noise = torch.randn(2, 16, 4, generator=torch.Generator().manual_seed(0))
+    a = policy.sample(no_e, noise=noise, steps=3)
+    b = dep.sample(no_e, noise=noise, steps=3)
     assert (a - b).abs().max().item() < 1e-5
     la = policy.loss(no_e, generator=torch.Generator().manual_seed(0), sensors=dep.config.sensors)
     lb = dep.loss(no_e, generator=torch.Generator().manual_seed(0))

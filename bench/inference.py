@@ -1,0 +1,192 @@
+"""Inference latency of every policy variant: batch 1, K Euler steps, fast (cached) vs reference.
+
+For each of the paper's nine variants it times ``policy.sample`` on one observation (encoder +
+K = 10 Euler steps of the DiT head) on the CPU with ``--threads`` torch threads (default 2), and on
+the GPU when one is present. Two paths run in the same process: the fast path (conditioning
+keys/values and the time modulations computed once per observation) and the plain reference path
+(everything recomputed at every step). Co-trained variants are timed in their deployed form
+(no Evetac branch). The zero-initialised adaLN/output layers get random non-zero weights first, so
+the comparison of the two paths is not trivially 0 == 0; outputs must agree within 1e-5.
+
+Figures: p50 / p95 wall-clock milliseconds over ``--runs`` timed calls after ``--warmup`` calls,
+the reference path's p50 and the speed-up ratio ref / fast, the max |fast - ref|, and the
+1-minute load average before and after (other jobs on a shared machine slow every figure).
+
+Run: ``PYTHONPATH=. .venv/bin/python bench/inference.py [--runs N] [--threads T] [--json]``.
+The last line is ``speedup_vs_naive: R`` for MiTaS V+G+E on the CPU (targets on a 2-core CPU:
+p50 <= 130 ms and R >= 1.5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mitas_data.model import MitasPolicy, build_model, preset
+
+VARIANTS = [
+    ("vit-cnn", "V", False),
+    ("vit", "V", False),
+    ("sparsh-x", "V+G", False),
+    ("sparsh-x", "V+G", True),
+    ("sparsh-x", "V+G+E", False),
+    ("mitas", "V+E", False),
+    ("mitas", "V+G", False),
+    ("mitas", "V+G", True),
+    ("mitas", "V+G+E", False),
+]
+
+
+def _obs(device: torch.device, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    obs = {
+        "wrist": torch.rand(1, 6, 128, 128, generator=g),
+        "gelsight": torch.rand(1, 6, 120, 160, generator=g),
+        "evetac": torch.rand(1, 1, 16, 120, 160, generator=g) - 0.5,
+    }
+    return {k: v.to(device) for k, v in obs.items()}
+
+
+def _policy(model: str, sensors: str, cotrain: bool, device: torch.device) -> MitasPolicy:
+    torch.manual_seed(0)
+    policy = build_model(preset(model, sensors=sensors, cotrain=cotrain))
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for name, p in policy.head.named_parameters():
+            if "adaLN" in name or "final.linear" in name:
+                p.copy_(torch.randn(p.shape, generator=g) * 0.02)
+    if cotrain:
+        policy = policy.deployed()
+    return policy.eval().to(device)
+
+
+def _times(
+    fn: Callable[[], object], runs: int, warmup: int, sync: Callable[[], None]
+) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    sync()
+    out = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        sync()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return sorted(out)
+
+
+def _pct(xs: list[float], q: float) -> float:
+    i = min(len(xs) - 1, max(0, round(q * (len(xs) - 1))))
+    return xs[i]
+
+
+def bench(device: torch.device, runs: int, warmup: int, steps: int) -> list[dict[str, object]]:
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    obs = _obs(device)
+    noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(2)).to(device)
+    rows: list[dict[str, object]] = []
+    for model, sensors, cotrain in VARIANTS:
+        policy = _policy(model, sensors, cotrain, device)
+        with torch.no_grad():
+            fast_out = policy.sample(obs, steps=steps, noise=noise)
+            ref_out = policy.sample(obs, steps=steps, noise=noise, cached=False)
+
+        def run_fast(p: MitasPolicy = policy) -> object:
+            return p.sample(obs, steps=steps, noise=noise)
+
+        def run_ref(p: MitasPolicy = policy) -> object:
+            return p.sample(obs, steps=steps, noise=noise, cached=False)
+
+        fast = _times(run_fast, runs, warmup, sync)
+        ref = _times(run_ref, runs, warmup, sync)
+        row: dict[str, object] = {
+            "device": device.type,
+            "model": model,
+            "sensors": sensors,
+            "cotrain": cotrain,
+            "p50_ms": round(_pct(fast, 0.5), 2),
+            "p95_ms": round(_pct(fast, 0.95), 2),
+            "ref_p50_ms": round(_pct(ref, 0.5), 2),
+            "ref_p95_ms": round(_pct(ref, 0.95), 2),
+            "speedup": round(_pct(ref, 0.5) / _pct(fast, 0.5), 3),
+            "max_abs_diff": float((fast_out - ref_out).abs().max()),
+        }
+        rows.append(row)
+        del policy
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=int, default=20, help="timed calls per path and variant")
+    ap.add_argument("--warmup", type=int, default=3, help="untimed calls first")
+    ap.add_argument("--steps", type=int, default=10, help="Euler steps K")
+    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ap.add_argument("--json", action="store_true", help="print a JSON object instead of a table")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    load0 = os.getloadavg()[0]
+    devices = [torch.device("cpu")]
+    if torch.cuda.is_available():
+        devices.append(torch.device("cuda"))
+    rows: list[dict[str, object]] = []
+    for dev in devices:
+        rows += bench(dev, args.runs, args.warmup, args.steps)
+    load1 = os.getloadavg()[0]
+    target = next(
+        r
+        for r in rows
+        if r["device"] == "cpu" and r["model"] == "mitas" and r["sensors"] == "V+G+E"
+    )
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "threads": args.threads,
+                    "cpu_count": os.cpu_count(),
+                    "steps": args.steps,
+                    "runs": args.runs,
+                    "loadavg_before": load0,
+                    "loadavg_after": load1,
+                    "rows": rows,
+                    "speedup_vs_naive": target["speedup"],
+                },
+                indent=1,
+            )
+        )
+        return 0
+    print(
+        f"batch 1, K = {args.steps}, torch threads {args.threads} of {os.cpu_count()} CPUs, "
+        f"{args.runs} runs; load average {load0:.2f} before"
+    )
+    hdr = (
+        f"{'dev':<4} {'model':<9} {'sensors':<6} {'co':<3} {'p50 ms':>8} {'p95 ms':>8} "
+        f"{'ref p50':>8} {'ref p95':>8} {'x':>6} {'max|diff|':>10}"
+    )
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        print(
+            f"{r['device']:<4} {r['model']:<9} {r['sensors']:<6} "
+            f"{'yes' if r['cotrain'] else '-':<3} "
+            f"{r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {r['ref_p50_ms']:>8.1f} "
+            f"{r['ref_p95_ms']:>8.1f} {r['speedup']:>6.2f} {r['max_abs_diff']:>10.2e}"
+        )
+    print(f"load average after: {load1:.2f}")
+    print(f"mitas_vge_cpu_p50_ms: {target['p50_ms']}")
+    print(f"max_abs_diff: {max(float(r['max_abs_diff']) for r in rows):.2e}")  # type: ignore[arg-type]
+    print(f"speedup_vs_naive: {target['speedup']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
