@@ -85,7 +85,7 @@ class ModelConfig:
         default_factory=lambda: {
             "wrist": (48, 112, 416),
             "gelsight": (48, 64, 336),
-            "evetac": (48, 64, 464),
+            "evetac": (24, 40, 496),
         }
     )
     norm_groups: int = 8  # GroupNorm groups in the stems
@@ -191,8 +191,11 @@ def preset(
             cotrain=cotrain,
             dim=64,
             heads=4,
-            stem_widths={"wrist": (8, 16, 32), "gelsight": (8, 16, 32), "evetac": (8, 8, 16)},
-            fusion_depth=1,
+            stem_widths={"wrist": (8, 16, 32), "gelsight": (8, 16, 32), "evetac": (4, 8, 16)},
+            norm_groups=4,
+            # no fusion layers: full attention over 644 tokens would double the step time; the
+            # head's cross-attention still sees every sensor's tokens
+            fusion_depth=0,
             depth=3,
             time_dim=32,
             time_hidden=64,

@@ -32,7 +32,7 @@ class Attention(nn.Module):
 
 
 class Mlp(nn.Module):
-    """Linear -> GELU (tanh approximation) -> Linear."""
+    """Linear -> GELU -> Linear."""
 
     def __init__(self, dim: int, hidden: int) -> None:
         super().__init__()
@@ -40,7 +40,7 @@ class Mlp(nn.Module):
         self.fc2 = nn.Linear(hidden, dim)
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.fc2(F.gelu(self.fc1(x), approximate="tanh"))
+        return self.fc2(F.gelu(self.fc1(x)))
 
 
 class EncoderLayer(nn.Module):

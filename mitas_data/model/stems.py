@@ -56,6 +56,8 @@ class Stem2d(nn.Module):
         self.proj = nn.Conv2d(c3, dim, final_kernel, padding=1 if same else 0)
 
     def forward(self, x: Tensor) -> Tensor:
+        # channels-last runs oneDNN's fast kernels (same result, another memory layout)
+        x = x.contiguous(memory_format=torch.channels_last)
         return self.proj(self.stages(x)).flatten(2).transpose(1, 2)
 
 
@@ -72,6 +74,9 @@ class Stem3d(nn.Module):
         self.proj = nn.Conv3d(c3, dim, (2, 4, 5))
 
     def forward(self, x: Tensor) -> Tensor:
+        if torch.is_grad_enabled():
+            # channels-last makes the 3D conv backward 2-3x faster on CPU (not the forward)
+            x = x.contiguous(memory_format=torch.channels_last_3d)
         y = self.proj(self.stages(x))  # (B, D, 1, 12, 16)
         return y.flatten(2).transpose(1, 2)
 
