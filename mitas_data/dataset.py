@@ -452,31 +452,39 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         return {k: (int(v[0]) if k in ("episode", "time_ns") else v[0]) for k, v in b.items()}
 
     def batch(
-        self, indices: Sequence[int], *, shared: bool | None = None
+        self, indices: Sequence[int], *, shared: bool | None = None, compact: bool = False
     ) -> dict[str, torch.Tensor]:
         """A collated batch, filled in place; in shared memory when ``shared`` (default: inside
-        a DataLoader worker), so handing it to the main process copies nothing."""
+        a DataLoader worker), so handing it to the main process copies nothing.
+
+        ``compact``: sensor keys stay in their stored integer form (uint8 images 0–255, int8
+        Evetac counts or uint8 Evetac frames), 4× fewer bytes; :func:`to_model_inputs` turns
+        them into the float inputs on the training device, bit-identical to ``compact=False``.
+        """
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         if idx.size and (int(idx.min()) < 0 or int(idx.max()) >= len(self)):
             raise IndexError(f"indices outside 0..{len(self) - 1}")
         if shared is None:
             shared = torch.utils.data.get_worker_info() is not None
-        shapes = self.config.shapes(self.sensors)
+        shapes: dict[str, tuple[int, ...]] = {
+            **self.config.shapes(self.sensors),
+            "episode": (),
+            "time_ns": (),
+        }
         out: dict[str, torch.Tensor] = {}
         for key, shape in shapes.items():
-            dt = torch.bool if key == "action_mask" else torch.float32
-            out[key] = torch.empty((len(idx), *shape), dtype=dt)
-        out["episode"] = torch.empty(len(idx), dtype=torch.int64)
-        out["time_ns"] = torch.empty(len(idx), dtype=torch.int64)
-        if shared:
-            for t in out.values():
-                t.share_memory_()
+            dt = {"action_mask": torch.bool, "episode": torch.int64, "time_ns": torch.int64}.get(
+                key, torch.float32
+            )
+            if compact and key in self.sensors:
+                dt = torch.int8 if self._is_events(key) else torch.uint8
+            out[key] = _empty((len(idx), *shape), dt, shared=shared)
         views = {k: v.numpy() for k, v in out.items()}
         for j, i in enumerate(idx):
-            self._fill(int(i), views, j)
+            self._fill(int(i), views, j, compact=compact)
         return out
 
-    def _fill(self, i: int, out: dict[str, NDArray[Any]], j: int) -> None:
+    def _fill(self, i: int, out: dict[str, NDArray[Any]], j: int, *, compact: bool) -> None:
         e = int(np.searchsorted(self._offsets, np.int64(i), side="right")) - 1
         ep, r = self._episodes[e], i - int(self._offsets[e])
         cfg, n_obs = self.config, self.config.n_obs
@@ -484,6 +492,9 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
             src = self._map(e, s)
             if self._is_events(s):  # int8 counts [n_obs, bins, h, w] → clip(scale·count)
                 dst = out[s][j].reshape(n_obs, *src.shape[1:])
+                if compact:
+                    dst[...] = src[ep.history[r]]
+                    continue
                 np.multiply(src[ep.history[r]], np.float32(cfg.event_scale), out=dst)
                 np.clip(dst, np.float32(-0.5), np.float32(0.5), out=dst)
                 continue
@@ -491,16 +502,21 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
             frames = src[sel.reshape(-1)].reshape(*sel.shape, *src.shape[1:])
             if s == "evetac":  # uint8 [n_obs, n, h, w], 127 = no event
                 dst = out[s][j].reshape(frames.shape)
+                if compact:
+                    dst[...] = frames
+                    continue
                 np.subtract(frames, np.float32(EVENT_FRAME_NEUTRAL), out=dst)
                 np.multiply(dst, np.float32(1.0 / 255.0), out=dst)
                 np.clip(dst, np.float32(-0.5), np.float32(0.5), out=dst)
             else:  # uint8 [n_obs, n, h, w, 3] → [n_obs, 3n, h, w], frame-major channels
                 n, h, w = frames.shape[1:4]
                 dst = out[s][j].reshape(n_obs, n, 3, h, w)
+                if compact:
+                    dst[...] = frames.transpose(0, 1, 4, 2, 3)
+                    continue
                 np.multiply(frames.transpose(0, 1, 4, 2, 3), np.float32(1.0 / 255.0), out=dst)
-        chunk, mask = action_chunks(
-            ep.actions, horizon=cfg.horizon, indices=ep.obs_action[r : r + 1]
-        )
+        rows = ep.obs_action[r : r + 1]
+        chunk, mask = action_chunks(ep.actions, horizon=cfg.horizon, indices=rows)
         out["action"][j] = minmax_normalize(chunk[0], self._lo, self._hi)
         out["action_mask"][j] = mask[0]
         out["episode"][j] = e
@@ -514,11 +530,13 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         num_workers: int = 2,
         seed: int = 0,
         drop_last: bool = False,
+        compact: bool = False,
         **kwargs: Any,
     ) -> torch.utils.data.DataLoader[dict[str, torch.Tensor]]:
         """A DataLoader that fetches whole batches (one fill, no per-item collate copy).
 
         Shuffling is deterministic for ``seed``; batches equal ``default_collate`` of items.
+        ``compact`` batches need :func:`to_model_inputs` (see :meth:`batch`).
         """
         gen = torch.Generator().manual_seed(seed)
         base: torch.utils.data.Sampler[int] = (
@@ -528,7 +546,7 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         )
         sampler = torch.utils.data.BatchSampler(base, batch_size, drop_last)
         return torch.utils.data.DataLoader(
-            _Batches(self),
+            _Batches(self, compact=compact),
             sampler=sampler,
             batch_size=None,
             num_workers=num_workers,
@@ -552,14 +570,54 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
 class _Batches(torch.utils.data.Dataset[dict[str, torch.Tensor]]):
     """Adapter: indexed by a list of indices, returns the collated batch."""
 
-    def __init__(self, ds: WindowDataset) -> None:
-        self.ds = ds
+    def __init__(self, ds: WindowDataset, *, compact: bool) -> None:
+        self.ds, self.compact = ds, compact
 
     def __getitem__(self, indices: Sequence[int]) -> dict[str, torch.Tensor]:  # type: ignore[override]
-        return self.ds.batch(indices)
+        return self.ds.batch(indices, compact=self.compact)
 
     def __len__(self) -> int:
         return len(self.ds)
+
+
+def to_model_inputs(
+    batch: dict[str, torch.Tensor],
+    config: WindowConfig,
+    *,
+    device: torch.device | str | None = None,
+    non_blocking: bool = False,
+) -> dict[str, torch.Tensor]:
+    """A compact batch (see :meth:`WindowDataset.batch`) → float model inputs on ``device``.
+
+    Integer sensor tensors are moved first and converted there, with the same float32
+    operations as the CPU path; float tensors are only moved.
+    """
+    out: dict[str, torch.Tensor] = {}
+    for k, v in batch.items():
+        x = v.to(device, non_blocking=non_blocking) if device is not None else v
+        if k == "evetac" and x.dtype == torch.int8:
+            x = (x.to(torch.float32) * _f32(config.event_scale)).clamp_(-0.5, 0.5)
+        elif k == "evetac" and x.dtype == torch.uint8:
+            x = (x.to(torch.float32) - float(EVENT_FRAME_NEUTRAL)) * _f32(1.0 / 255.0)
+            x = x.clamp_(-0.5, 0.5)
+        elif k in ("wrist", "gelsight") and x.dtype == torch.uint8:
+            x = x.to(torch.float32) * _f32(1.0 / 255.0)
+        out[k] = x
+    return out
+
+
+def _f32(v: float) -> torch.Tensor:
+    """A 0-d float32 tensor: multiplies exactly like numpy's float32 scalar."""
+    return torch.tensor(np.float32(v), dtype=torch.float32)
+
+
+def _empty(shape: tuple[int, ...], dtype: torch.dtype, *, shared: bool) -> torch.Tensor:
+    """An uninitialised tensor, allocated straight in shared memory when ``shared``."""
+    if not shared:
+        return torch.empty(shape, dtype=dtype)
+    elem = torch.empty(0, dtype=dtype)
+    storage = elem._typed_storage()._new_shared(int(np.prod(shape)), device=elem.device)
+    return elem.new(storage).resize_(*shape)
 
 
 def _data_root(paths: Any, files: list[Path]) -> Path:

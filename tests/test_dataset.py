@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from mitas_data.dataset import WindowDataset, find_episodes, split_episodes
+from mitas_data.dataset import WindowDataset, find_episodes, split_episodes, to_model_inputs
 from mitas_data.episode import EpisodeReader
 from mitas_data.errors import DataError, MissingStreamError, StatsMismatchError
 from mitas_data.stats import STATS_FILE, NormStats
@@ -95,6 +95,27 @@ def test_dataloader_workers_match_single_process(data: Path, cache: Path):
     assert sorted(order.tolist()) == sorted(torch.cat([b["time_ns"] for b in single]).tolist())
 
 
+@pytest.mark.parametrize("source", ["events", "frames"])
+def test_compact_batches_convert_to_the_same_inputs(data: Path, cache: Path, source: str):
+    cfg = WindowConfig(evetac_source=source, n_obs=2)  # type: ignore[arg-type]
+    ds = WindowDataset(data, sensors="V+G+E", config=cfg, cache_dir=cache)
+    rows = [0, 5, len(ds) - 1]
+    full = ds.batch(rows)
+    small = ds.batch(rows, compact=True)
+    assert small["wrist"].dtype == torch.uint8
+    assert small["evetac"].dtype == (torch.int8 if source == "events" else torch.uint8)
+    assert small["evetac"].nbytes * 4 == full["evetac"].nbytes
+    conv = to_model_inputs(small, cfg)
+    assert conv.keys() == full.keys()
+    for k in full:
+        assert torch.equal(conv[k], full[k]), k
+    item = ds[rows[1]]
+    for k in ("wrist", "gelsight", "evetac", "action", "action_mask"):
+        assert torch.equal(item[k], full[k][1]), k
+    (batch,) = list(ds.loader(batch_size=len(ds), shuffle=False, num_workers=0, compact=True))
+    assert torch.equal(to_model_inputs(batch, cfg)["evetac"][rows], full["evetac"])
+
+
 def test_cache_reused_then_invalidated(tmp_path: Path):
     root = tmp_path / "d"
     for i in range(2):
@@ -146,7 +167,7 @@ def test_two_concurrent_builders(tmp_path: Path):
     for i in range(2):
         write_episode(root / f"e{i}.mcap", seed=20 + i, index=i)
     cdir = tmp_path / "c"
-    ctx = mp.get_context("spawn")
+    ctx = mp.get_context("fork")  # like DataLoader workers; spawn re-imports torch (slow)
     with ctx.Pool(2) as pool:
         a, b = pool.map(_build, [(str(root), str(cdir))] * 2)
     assert a == b
