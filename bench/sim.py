@@ -19,7 +19,6 @@ import argparse
 import json
 import sys
 import tempfile
-import time
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
@@ -28,7 +27,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _common import best_of, pin_one_core
+from _common import best_of, now, pin_one_core, set_clock
 
 from mitas_data.episode import EpisodeWriter
 from mitas_data.sim import TASKS, make_env, record_sim_episode
@@ -79,17 +78,17 @@ def _breakdown(task: str, seeds: list[int], folder: Path) -> dict[str, float]:
         saved.append((cls, meth, orig))
 
         def wrapped(*a: Any, _o: Callable[..., Any] = orig, _l: str = label, **k: Any) -> Any:
-            t0 = time.perf_counter()
+            t0 = now()
             try:
                 return _o(*a, **k)
             finally:
-                acc[_l] += time.perf_counter() - t0
+                acc[_l] += now() - t0
 
         setattr(cls, meth, wrapped)
     try:
-        t0 = time.perf_counter()
+        t0 = now()
         sim_s = _record(task, seeds, folder)
-        total = time.perf_counter() - t0
+        total = now() - t0
     finally:
         for cls, meth, orig in saved:
             setattr(cls, meth, orig)
@@ -104,10 +103,22 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument(
+        "--clock",
+        choices=("cpu", "wall"),
+        default="cpu",
+        help="cpu: process CPU time (robust to other load on a shared machine); wall: perf_counter",
+    )
     args = ap.parse_args()
+    set_clock(args.clock)
     cpu = pin_one_core()
     seeds = [100 + i for i in range(args.episodes)]
-    report: dict[str, Any] = {"cpu": cpu, "episodes": args.episodes, "tasks": {}}
+    report: dict[str, Any] = {
+        "cpu": cpu,
+        "clock": args.clock,
+        "episodes": args.episodes,
+        "tasks": {},
+    }
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         for task in TASKS:
@@ -125,7 +136,10 @@ def main() -> None:
     if args.json:
         print(json.dumps(report, indent=2))
     else:
-        print(f"simulated rig, one core (cpu {cpu}), {args.episodes} expert episodes per task")
+        print(
+            f"simulated rig, one core (cpu {cpu}), {args.clock} clock, "
+            f"{args.episodes} expert episodes per task"
+        )
         for task, r in report["tasks"].items():
             print(
                 f"{task:14s} {r['sim_seconds']:6.1f} sim s   sim {r['sim_x_realtime']:5.2f}x  "

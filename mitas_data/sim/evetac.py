@@ -49,12 +49,20 @@ class DotPattern:
     def n_dots(self) -> int:
         return len(self.centres)
 
-    def log_patches(self, disp: np.ndarray, dots: np.ndarray) -> np.ndarray:
-        """Log-intensity change against the background, (S, n, P*P), of dot patches ``dots`` (n,)
-        displaced by ``disp`` (S, n, 2) px."""
+    def factors(self, disp: np.ndarray, dots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Separable factors of dot patches ``dots`` (n,) displaced by ``disp`` (S, n, 2) px:
+        row profiles ``ey`` (S, n, P) in (0, 1] and column profiles ``ex`` (S, n, P) <= 0 with the
+        dye density folded in, so a patch's log-intensity change is ``ey[..., :, None] *
+        ex[..., None, :]``."""
         ex = np.exp(-((self._ax[dots][None] - disp[..., :1]) ** 2) * self._inv2s2)  # (S, n, P)
         ey = np.exp(-((self._ay[dots][None] - disp[..., 1:]) ** 2) * self._inv2s2)
         ex *= -self._density
+        return ey, ex
+
+    def log_patches(self, disp: np.ndarray, dots: np.ndarray) -> np.ndarray:
+        """Log-intensity change against the background, (S, n, P*P), of dot patches ``dots`` (n,)
+        displaced by ``disp`` (S, n, 2) px."""
+        ey, ex = self.factors(disp, dots)
         g = ey[..., :, None] * ex[..., None, :]  # (S, n, P, P)
         return g.reshape(*g.shape[:2], -1)
 
@@ -93,38 +101,72 @@ class EventCamera:
     def process(
         self, t: np.ndarray, logs: np.ndarray, pix: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Events from renders ``logs`` (S, A) at times ``t`` (S,) ns of pixels ``pix`` (A,).
+        """Events from renders ``logs`` (S, A) at times ``t`` (S,) ns of distinct pixels ``pix``
+        (A,).
 
         The previous render of each pixel is ``self.level``, taken at ``t[0] - dt``. The
-        reference moves by one threshold per crossing (a clamp per render; the prefix of clamps
-        is an associative scan, so all renders are processed at once); crossing times are
-        interpolated linearly between renders; a pixel fires at most once per refractory period
-        (later crossings wait, and are lost if the wait passes the last render). Returns
-        (t ns, pixel, polarity), unsorted.
+        reference moves by one threshold per crossing (a clamp per render, applied in order);
+        crossing times are interpolated linearly between renders; a pixel fires at most once
+        per refractory period (later crossings wait, and are lost if the wait passes the last
+        render). Returns (t ns, pixel, polarity), unsorted.
         """
-        cfg = self.cfg
-        s_len = len(t)
-        dt = int(t[1] - t[0]) if s_len > 1 else NS_PER_MS_DEFAULT
         thr_all = self.threshold[pix]
         ref_all = self.ref[pix]
         hot = np.flatnonzero((np.abs(logs - ref_all[None]) >= thr_all[None]).any(axis=0))
-        prev_all = self.level[pix]
+        prev = self.level[pix[hot]]
         self.level[pix] = logs[-1]
-        if hot.size == 0:
+        return self._crossings(t, logs[:, hot], pix[hot], prev)
+
+    def process_patches(
+        self, t: np.ndarray, ey: np.ndarray, ex: np.ndarray, pix: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`process` of dot patches given as separable factors (see
+        :meth:`DotPattern.factors`): ``ey``, ``ex`` (S, n, P), ``pix`` (n, P*P) distinct pixels.
+
+        Same events as ``process`` on the full renders, without forming them: the product's
+        range over the renders is bounded per pixel by the factors' ranges (rounding is
+        monotone, so the bound holds in float32 too), and only pixels whose bound reaches a
+        threshold are rendered exactly, at every tick.
+        """
+        p = ey.shape[2]
+        pix = pix.ravel()
+        ref = self.ref[pix]
+        thr = self.threshold[pix]
+        ey_hi, ey_lo = ey.max(axis=0), ey.min(axis=0)  # (n, P) rows
+        ex_hi, ex_lo = ex.max(axis=0), ex.min(axis=0)  # columns, <= 0
+        low = (ey_hi[:, :, None] * ex_lo[:, None, :]).ravel()  # <= every render of the pixel
+        high = (ey_lo[:, :, None] * ex_hi[:, None, :]).ravel()  # >= every render
+        cand = np.flatnonzero((high - ref >= thr) | (low - ref <= -thr))
+        d, rc = np.divmod(cand, p * p)
+        r, c = np.divmod(rc, p)
+        logs = ey[:, d, r] * ex[:, d, c]  # (S, C) exact renders of the candidates
+        hot = np.flatnonzero((np.abs(logs - ref[cand][None]) >= thr[cand][None]).any(axis=0))
+        pix_hot = pix[cand[hot]]
+        prev = self.level[pix_hot]
+        self.level[pix] = (ey[-1][:, :, None] * ex[-1][:, None, :]).ravel()
+        return self._crossings(t, logs[:, hot], pix_hot, prev)
+
+    def _crossings(
+        self, t: np.ndarray, logs: np.ndarray, pix: np.ndarray, prev: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Events of pixels ``pix`` (H,) rendered ``logs`` (S, H) at ``t``; ``prev`` (H,) is each
+        pixel's render before ``t[0]``. Updates the references and refractory clocks."""
+        cfg = self.cfg
+        s_len = len(t)
+        dt = int(t[1] - t[0]) if s_len > 1 else NS_PER_MS_DEFAULT
+        if pix.size == 0:
             e = np.empty(0, np.int64)
             return e, e.copy(), np.empty(0, np.uint8)
-        pix, thr, ref = pix[hot], thr_all[hot], ref_all[hot]
-        y = (logs[:, hot] - ref[None]) / thr[None]  # (S, A) in thresholds above the reference
-        y_prev = np.concatenate([((prev_all[hot] - ref) / thr)[None], y[:-1]], axis=0)
+        thr, ref = self.threshold[pix], self.ref[pix]
+        y = (logs - ref[None]) / thr[None]  # (S, H) in thresholds above the reference
+        y_prev = np.concatenate([((prev - ref) / thr)[None], y[:-1]], axis=0)
         lo, hi = np.floor(y), np.ceil(y)
-        d = 1
-        while d < s_len:  # Hillis-Steele scan: P_k = f_k o P_{k-d}
-            lo_prev, hi_prev = lo[:-d].copy(), hi[:-d].copy()
-            lo_k, hi_k = lo[d:].copy(), hi[d:].copy()
-            lo[d:] = np.clip(lo_prev, lo_k, hi_k)
-            hi[d:] = np.clip(hi_prev, lo_k, hi_k)
-            d *= 2
-        q = np.clip(0.0, lo, hi)  # reference level after each render (thresholds)
+        q = np.empty(y.shape, np.float64)  # reference level after each render (thresholds)
+        cur = np.zeros(y.shape[1], np.float64)
+        for k in range(s_len):  # the reference follows the render, one clamp per render
+            np.maximum(cur, lo[k], out=cur)
+            np.minimum(cur, hi[k], out=cur)
+            q[k] = cur
         q_prev = np.concatenate([np.zeros((1, q.shape[1])), q[:-1]], axis=0)
         n = (q - q_prev).astype(np.int64)
         kk, aa = np.nonzero(n)

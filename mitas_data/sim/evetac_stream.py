@@ -97,8 +97,8 @@ class EvetacStream:
         dots = np.flatnonzero(moved)
         parts_t, parts_i, parts_p = [], [], []
         if dots.size:
-            logs = pat.log_patches(disp[:, dots], dots).reshape(len(t), -1)
-            et, ei, ep = self.camera.process(t, logs, pat.pix[dots].ravel())
+            ey, ex = pat.factors(disp[:, dots], dots)
+            et, ei, ep = self.camera.process_patches(t, ey, ex, pat.pix[dots])
             parts_t.append(et)
             parts_i.append(ei)
             parts_p.append(ep)
