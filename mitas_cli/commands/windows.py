@@ -94,17 +94,18 @@ def render(report: dict[str, Any]) -> None:
         highlight=False,
     )
     table = Table(box=None, pad_edge=False)
-    for col in ("key", "shape", "mean", "std", "min", "max"):
+    for col in ("key", "shape", "ch", "mean", "std", "min", "max"):
         table.add_column(col, justify="left" if col in ("key", "shape") else "right")
     stats = report["stats"]
     for key, shape in report["shapes"].items():
         s = stats["action"] if key == "action" else stats["images"].get(key)
-        cells = (
-            [" ".join(f"{v:.3g}" for v in s[f]) for f in ("mean", "std", "min", "max")]
-            if s
-            else ["", "", "", ""]
-        )
-        table.add_row(key, "×".join(map(str, shape)), *cells)
+        dims = "×".join(map(str, shape))
+        if not s:
+            table.add_row(key, dims, "", "", "", "", "")
+            continue
+        for c in range(len(s["mean"])):
+            cells = [f"{s[f][c]:.4g}" for f in ("mean", "std", "min", "max")]
+            table.add_row(key if c == 0 else "", dims if c == 0 else "", str(c), *cells)
     console.print(table)
     console.print("  [dim]action statistics are raw deltas (m, rad); images in model units[/]")
 
