@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mitas_data.dataset import WindowDataset
+from mitas_data.dataset import WindowDataset, to_model_inputs
 from mitas_data.episode import EVENT_DTYPE, EpisodeInfo, EpisodeWriter, SensorInfo
 
 T0 = 1_700_000_000 * 10**9
@@ -39,8 +39,14 @@ def write_bench_episode(path: Path, *, seconds: float, seed: int, events_per_ms:
         "ee_pose": SensorInfo("bench", "b", 0, 0, 15.0),
         "action": SensorInfo("bench", "b", 0, 0, 15.0),
     }
-    info = EpisodeInfo(task="bench", episode_index=seed, operator="bench", robot="sim-4dof",
-                       rig="bench", control_rate_hz=15.0)  # fmt: skip
+    info = EpisodeInfo(
+        task="bench",
+        episode_index=seed,
+        operator="bench",
+        robot="sim-4dof",
+        rig="bench",
+        control_rate_hz=15.0,
+    )
     end = T0 + int(seconds * 1e9)
     yy, xx = np.mgrid[0:120, 0:160]
     with EpisodeWriter(path, info=info, sensors=sensors, overwrite=True) as w:
@@ -63,19 +69,26 @@ def write_bench_episode(path: Path, *, seconds: float, seed: int, events_per_ms:
         w.set_outcome(success=True)
 
 
-def epoch_rate(ds: WindowDataset, *, batch: int, workers: int, epochs: int, fast: bool) -> float:
+def epoch_rate(
+    ds: WindowDataset, *, batch: int, workers: int, epochs: int, fast: bool, compact: bool = False
+) -> float:
     """Windows per second over ``epochs`` shuffled epochs (worker start-up included).
 
     ``fast``: ``ds.loader()`` (whole batches filled in shared memory); else a plain DataLoader
-    with per-item ``__getitem__`` and ``default_collate``.
+    with per-item ``__getitem__`` and ``default_collate``. ``compact``: integer batches (the
+    float conversion is left to the training device, see ``to_model_inputs``).
     """
     if fast:
-        loader = ds.loader(batch_size=batch, num_workers=workers, seed=0)
+        loader = ds.loader(batch_size=batch, num_workers=workers, seed=0, compact=compact)
     else:
         loader = torch.utils.data.DataLoader(
-            ds, batch_size=batch, shuffle=True, generator=torch.Generator().manual_seed(0),
-            num_workers=workers, persistent_workers=workers > 0,
-        )  # fmt: skip
+            ds,
+            batch_size=batch,
+            shuffle=True,
+            generator=torch.Generator().manual_seed(0),
+            num_workers=workers,
+            persistent_workers=workers > 0,
+        )
     n = 0
     t0 = time.perf_counter()
     for _ in range(epochs):
@@ -101,10 +114,14 @@ def training_rate(
         def step_loss() -> torch.Tensor:
             return model.loss(b, generator=torch.Generator().manual_seed(1))
     else:  # stand-in: a conv stem per sensor and an MLP head
-        model = torch.nn.ModuleDict({
-            "wrist": torch.nn.Conv2d(6, 64, 8, 8), "gelsight": torch.nn.Conv2d(6, 64, 8, 8),
-            "evetac": torch.nn.Conv3d(1, 64, (4, 8, 8), (4, 8, 8)), "head": torch.nn.LazyLinear(64),
-        })  # fmt: skip
+        model = torch.nn.ModuleDict(
+            {
+                "wrist": torch.nn.Conv2d(6, 64, 8, 8),
+                "gelsight": torch.nn.Conv2d(6, 64, 8, 8),
+                "evetac": torch.nn.Conv3d(1, 64, (4, 8, 8), (4, 8, 8)),
+                "head": torch.nn.LazyLinear(64),
+            }
+        )
         label = "stand-in (mitas_data.model not importable)"
 
         def step_loss() -> torch.Tensor:
@@ -144,8 +161,12 @@ def main() -> None:
         root, cache = Path(tmp) / "data", Path(tmp) / "cache"
         t0 = time.perf_counter()
         for i in range(args.episodes):
-            write_bench_episode(root / f"ep{i:03d}.mcap", seconds=args.seconds, seed=i,
-                                events_per_ms=args.events_per_ms)  # fmt: skip
+            write_bench_episode(
+                root / f"ep{i:03d}.mcap",
+                seconds=args.seconds,
+                seed=i,
+                events_per_ms=args.events_per_ms,
+            )
         took = time.perf_counter() - t0
         print(f"wrote {args.episodes} episodes x {args.seconds:g} s in {took:.1f} s")
 
@@ -166,17 +187,30 @@ def main() -> None:
         warm = epoch_rate(warm_ds, workers=args.workers, fast=True, **kw)
         plain = epoch_rate(warm_ds, workers=args.workers, fast=False, **kw)
         single = epoch_rate(warm_ds, workers=0, fast=True, **kw)
-        print(f"loader from cache, ds.loader() ({args.workers} workers, batch {args.batch}): "
-              f"{warm:8.0f} windows/s")  # fmt: skip
+        compact = epoch_rate(warm_ds, workers=args.workers, fast=True, compact=True, **kw)
+        b = warm_ds.batch(list(range(min(args.batch, len(warm_ds)))), compact=True)
+        t0 = time.perf_counter()
+        to_model_inputs(b, warm_ds.config)
+        conv = len(b["action"]) / (time.perf_counter() - t0)
+        print(
+            f"loader from cache, ds.loader() ({args.workers} workers, batch {args.batch}): "
+            f"{warm:8.0f} windows/s"
+        )
         print(
             f"loader from cache, plain DataLoader ({args.workers} workers): {plain:8.0f} windows/s"
         )
         print(f"loader from cache, ds.loader() in process:          {single:8.0f} windows/s")
+        print(
+            f"loader from cache, ds.loader(compact=True) ({args.workers} workers): "
+            f"{compact:8.0f} windows/s  (to_model_inputs on this CPU: {conv:.0f} windows/s)"
+        )
 
-        train, label = training_rate(warm_ds, model_name=args.model, batch=args.batch,
-                                     steps=args.train_steps)  # fmt: skip
+        train, label = training_rate(
+            warm_ds, model_name=args.model, batch=args.batch, steps=args.train_steps
+        )
         print(f"training consumes ({label}, batch {args.batch}, CPU): {train:8.1f} windows/s")
         print(f"loader_from_cache_vs_training: {warm / train:.1f}")
+        print(f"loader_from_cache_compact_vs_training: {compact / train:.1f}")
 
 
 if __name__ == "__main__":
