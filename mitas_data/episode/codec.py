@@ -7,7 +7,7 @@ and recovery all go through these so that every file is written and read one way
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -19,6 +19,7 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.message import DecodeError
 
 from ..errors import DataError
+from . import wire
 from .proto.mitas_pb2 import Action, Gripper
 from .spec import EVENT_DTYPE, PACKED_EVENT_DTYPE
 
@@ -237,3 +238,182 @@ def decode_any(schema: str, data: bytes) -> int:
     except DecodeError as err:
         raise DataError(f"corrupt {schema} message: {err}") from err
     raise DataError(f"unknown schema {schema!r}")
+
+
+# --- zero-copy decoders for the read hot paths (wire scan instead of protobuf objects) -------
+
+
+def _numbers(message: Any) -> dict[str, int]:
+    return {f.name: f.number for f in message.DESCRIPTOR.fields}
+
+
+_RI = _numbers(RawImage)
+_CI = _numbers(CompressedImage)
+_CI_DATA = _CI["data"]
+_PC = _numbers(PointCloud)
+
+
+class RawImageView(NamedTuple):
+    """A ``foxglove.RawImage`` located inside a buffer: stamp, size, encoding, data span."""
+
+    stamp_ns: int
+    width: int
+    height: int
+    channels: int
+    step: int
+    data: tuple[int, int]
+
+
+def scan_raw_image(buf: memoryview) -> RawImageView:
+    """Locate the fields of a serialized ``foxglove.RawImage`` without copying its pixels."""
+    f = wire.scan(buf)
+    enc_span = wire.span_of(f, _RI["encoding"])
+    encoding = bytes(buf[enc_span[0] : enc_span[1]]).decode() if enc_span else ""
+    channels = {"mono8": 1, "rgb8": 3}.get(encoding)
+    if channels is None:
+        raise DataError(f"unsupported RawImage encoding {encoding!r}")
+    width, height = wire.scalar(f, _RI["width"]), wire.scalar(f, _RI["height"])
+    step = wire.scalar(f, _RI["step"])
+    data = wire.span_of(f, _RI["data"]) or (0, 0)
+    if step < width * channels or data[1] - data[0] < height * step:
+        raise DataError(f"RawImage {width}x{height} {encoding} with step {step} lacks pixels")
+    ts = wire.stamp(buf, wire.span_of(f, _RI["timestamp"]))
+    return RawImageView(ts, width, height, channels, step, data)
+
+
+def copy_raw_image(buf: memoryview, view: RawImageView, out: np.ndarray) -> None:
+    """Copy the pixels of ``view`` into ``out`` ((H, W) or (H, W, 3)) in one pass."""
+    rows = np.frombuffer(buf, np.uint8, count=view.height * view.step, offset=view.data[0])
+    rows = rows.reshape(view.height, view.step)[:, : view.width * view.channels]
+    out.reshape(view.height, view.width * view.channels)[...] = rows
+
+
+def scan_jpeg(buf: memoryview) -> tuple[int, np.ndarray]:
+    """Decode a serialized ``foxglove.CompressedImage`` → (stamp ns, RGB uint8)."""
+    f = wire.scan(buf)
+    span = wire.span_of(f, _CI_DATA) or (0, 0)
+    bgr = cv2.imdecode(np.frombuffer(buf[span[0] : span[1]], np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise DataError("cannot decode compressed image")
+    ts = wire.stamp(buf, wire.span_of(f, _CI["timestamp"]))
+    return ts, np.ascontiguousarray(bgr[..., ::-1])
+
+
+_EVENT_MIDDLE: bytes | None = None
+
+
+def _event_middle() -> bytes:
+    """What the writer puts between an event packet's timestamp and its data (constant)."""
+    global _EVENT_MIDDLE
+    if _EVENT_MIDDLE is None:
+        empty = encode_events(0, np.zeros(0, EVENT_DTYPE), frame_id="evetac")
+        if empty[:2] != b"\x0a\x00":
+            raise DataError("unexpected PointCloud serialisation")
+        _EVENT_MIDDLE = empty[2:]
+    return _EVENT_MIDDLE
+
+
+def scan_event_packet(buf: memoryview) -> tuple[int, tuple[int, int]]:
+    """Locate a mitas event packet (``foxglove.PointCloud``) → (stamp ns, data span).
+
+    Packets serialised exactly as this library writes them take a fast path (the bytes between
+    timestamp and data are constant); anything else is scanned field by field.
+    """
+    mid = _event_middle()
+    n = len(buf)
+    if n >= 2 and buf[0] == 0x0A and buf[1] < 0x80:
+        a = 2 + buf[1]
+        b = a + len(mid)
+        if buf[a:b] == mid:
+            ts = wire.stamp(buf, (2, a))
+            if b == n:
+                return ts, (n, n)
+            if buf[b] == 0x32:
+                size, start = wire.varint(buf, b + 1)
+                if start + size == n and size % PACKED_EVENT_DTYPE.itemsize == 0:
+                    return ts, (start, n)
+    f = wire.scan(buf)
+    spans = f.get(_PC["fields"], [])
+    layout = b"".join(
+        bytes(buf[s[0] - 1 - _varint_len(s[1] - s[0]) : s[1]])
+        for s in spans
+        if isinstance(s, tuple)
+    )
+    if (
+        wire.scalar(f, 4) != PACKED_EVENT_DTYPE.itemsize
+        or layout != _canonical_event_fields_tagged()
+    ):
+        raise DataError("PointCloud is not in the mitas event layout")
+    data = wire.span_of(f, _PC["data"]) or (0, 0)
+    if (data[1] - data[0]) % PACKED_EVENT_DTYPE.itemsize:
+        raise DataError("event blob is not a multiple of 9 bytes")
+    return wire.stamp(buf, wire.span_of(f, _PC["timestamp"])), data
+
+
+def _varint_len(n: int) -> int:
+    return max(1, (n.bit_length() + 6) // 7)
+
+
+_TAGGED: bytes | None = None
+
+
+def _canonical_event_fields_tagged() -> bytes:
+    """The four ``fields`` entries as serialized inside a PointCloud (tag + length + body)."""
+    global _TAGGED
+    if _TAGGED is None:
+        msg = PointCloud()
+        for name, offset, numeric in _EVENT_FIELDS:
+            msg.fields.add(name=name, offset=offset, type=numeric)
+        _TAGGED = bytes(msg.SerializeToString())
+    return _TAGGED
+
+
+def locate_event_blobs(
+    u8: np.ndarray, offsets: np.ndarray, channel_id: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Vectorised :func:`scan_event_packet` over the message records at ``offsets`` of one
+    chunk's records ``u8``: (publish ns, data start, data end) per packet, or None when any
+    packet is not serialised exactly as this library writes it (callers then scan each).
+
+    The stamp is taken from the record's publish time, which the format requires it to equal.
+    """
+    from .index import gather_u64
+
+    mid = np.frombuffer(_event_middle(), np.uint8)
+    n = len(offsets)
+    if n == 0:
+        z = np.zeros(0, np.int64)
+        return z, z, z
+    size = len(u8)
+    if int(offsets.max()) + 31 + 2 > size:
+        return None
+    ok = u8[offsets] == 0x05
+    ok &= (u8[offsets + 9] | (u8[offsets + 10].astype(np.int64) << 8)) == channel_id
+    rec_len = gather_u64(u8, offsets + 1)
+    pub = gather_u64(u8, offsets + 23)
+    ps, pe = offsets + 31, offsets + 9 + rec_len
+    ok &= (pe <= size) & (u8[ps] == 0x0A) & (u8[ps + 1] < 0x80)
+    if not ok.all():
+        return None
+    a = ps + 2 + u8[ps + 1]
+    b = a + len(mid)
+    if int(b.max()) > size or not (u8[a[:, None] + np.arange(len(mid))] == mid).all():
+        return None
+    empty = b == pe
+    q = np.where(empty, 0, b)  # safe positions for empty packets
+    ok = empty | (u8[np.minimum(q, size - 1)] == 0x32)
+    b0 = u8[np.minimum(q + 1, size - 1)].astype(np.int64)
+    b1 = u8[np.minimum(q + 2, size - 1)].astype(np.int64)
+    b2 = u8[np.minimum(q + 3, size - 1)].astype(np.int64)
+    vlen = np.where(b0 < 0x80, 1, np.where(b1 < 0x80, 2, 3))
+    ok &= empty | (b1 < 0x80) | (b2 < 0x80)
+    value = np.where(
+        vlen == 1,
+        b0,
+        np.where(vlen == 2, (b0 & 0x7F) | (b1 << 7), (b0 & 0x7F) | ((b1 & 0x7F) << 7) | (b2 << 14)),
+    )
+    start = np.where(empty, pe, q + 1 + vlen)
+    ok &= empty | ((start + value == pe) & (value % PACKED_EVENT_DTYPE.itemsize == 0))
+    if not ok.all():
+        return None
+    return pub, start, pe

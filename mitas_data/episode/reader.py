@@ -33,6 +33,7 @@ from mcap.records import Channel, Message, Schema
 from mcap.summary import Summary
 
 from ..errors import (
+    DataError,
     EpisodeError,
     FormatVersionError,
     MissingStreamError,
@@ -40,6 +41,7 @@ from ..errors import (
     TruncatedEpisodeError,
 )
 from . import codec
+from .index import ChunkAccess, RawMessage
 from .metadata import EpisodeInfo, SensorInfo, sensors_from_record
 from .spec import (
     CALIBRATION_RECORD,
@@ -49,6 +51,7 @@ from .spec import (
     FORMAT_MAJOR,
     GELSIGHT_REFERENCE,
     OUTCOME_RECORD,
+    PACKED_EVENT_DTYPE,
     PROFILE,
     SENSORS_RECORD,
     STREAMS,
@@ -121,6 +124,27 @@ class GripperSeries(NamedTuple):
     width: np.ndarray
     force: np.ndarray
     closed: np.ndarray
+
+
+def _unpack_events(
+    blob: bytes, bases: np.ndarray, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Packed 9-byte events (offsets in µs from per-packet ``bases``) → (``EVENT_DTYPE`` array,
+    its int64 times). x and y sit side by side in both layouts and move as one u32."""
+    n = len(blob) // PACKED_EVENT_DTYPE.itemsize
+    src = np.frombuffer(blob, np.uint8)
+    events = np.empty(n, EVENT_DTYPE)
+    dst = events.view(np.uint8)
+    si, di = PACKED_EVENT_DTYPE.itemsize, EVENT_DTYPE.itemsize
+    xy_src = np.ndarray((n,), "<u4", src, 0, (si,))
+    xy_dst = np.ndarray((n,), "<u4", dst, 8, (di,))  # EVENT_DTYPE: t@0 x@8 y@10 p@12
+    xy_dst[...] = xy_src
+    dst[12::di] = src[8::si]
+    t = np.ndarray((n,), "<u4", src, 4, (si,)).astype(np.int64)
+    t *= 1000
+    t += np.repeat(bases, counts)
+    events["t"] = t
+    return events, t
 
 
 def check_format_version(version: str, *, path: Path) -> tuple[int, int]:
@@ -223,10 +247,12 @@ class EpisodeReader:
             if stream in STREAMS:
                 self._channels[stream] = channel
         self._streams: dict[str, StreamInfo] | None = None
+        self._chunks = ChunkAccess(self._file, self._summary)
 
     # --- lifecycle -------------------------------------------------------------------------------
 
     def close(self) -> None:
+        self._chunks.close()
         self._file.close()
 
     def __enter__(self) -> EpisodeReader:
@@ -313,41 +339,86 @@ class EpisodeReader:
 
     # --- messages --------------------------------------------------------------------------------
 
+    def iter_messages(
+        self, stream: str, *, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[RawMessage]:
+        """The stream's messages with log time in [start_ns, end_ns), in log-time order, as
+        zero-copy payload views (valid while the reader is open)."""
+        channel = self._channel(stream)
+        try:
+            yield from self._chunks.messages(channel.id, start_ns=start_ns, end_ns=end_ns)
+        except (struct.error, ValueError, EOFError) as err:
+            raise EpisodeError(f"corrupt chunk: {err}", path=self.path, stream=stream) from err
+
     def iter_raw(
         self, stream: str, *, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[Message]:
-        """The stream's undecoded MCAP messages with log time in [start_ns, end_ns), in order."""
-        topic = self._channel(stream).topic
-        try:
-            for _schema, _channel, message in self._reader.iter_messages(
-                topics=[topic], starting_at=start_ns, ending_before=end_ns
-            ):
-                yield message
-        except (McapError, struct.error, ValueError, EOFError) as err:
-            raise EpisodeError(f"corrupt chunk: {err}", path=self.path, stream=stream) from err
+        """Like :meth:`iter_messages`, as ``mcap.records.Message`` with copied payloads."""
+        channel_id = self._channel(stream).id
+        for m in self.iter_messages(stream, start_ns=start_ns, end_ns=end_ns):
+            yield Message(channel_id, m.log_time, bytes(m.data), m.publish_time, m.sequence)
 
     def iter_images(
         self, stream: str, *, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[tuple[int, np.ndarray]]:
         """Yield (publish ns, uint8 frame) of an image stream, one at a time."""
+        for m in self.iter_messages(stream, start_ns=start_ns, end_ns=end_ns):
+            yield m.publish_time, self._frame(stream, m, None)
+
+    def _frame(self, stream: str, m: RawMessage, out: np.ndarray | None) -> np.ndarray:
+        """Decode one frame (into ``out`` when given and the stream is raw)."""
         schema = self.schema_of(stream)
-        for message in self.iter_raw(stream, start_ns=start_ns, end_ns=end_ns):
-            _, frame = self._decode(stream, message, lambda d: codec.decode_image(schema, d))
-            yield message.publish_time, frame
+        try:
+            if schema == "foxglove.RawImage":
+                view = codec.scan_raw_image(m.data)
+                shape = (
+                    (view.height, view.width)
+                    if view.channels == 1
+                    else (view.height, view.width, 3)
+                )
+                if out is None or out.shape != shape:
+                    if out is not None:
+                        raise DataError(f"frame is {shape}, the stream's first is {out.shape}")
+                    out = np.empty(shape, np.uint8)
+                codec.copy_raw_image(m.data, view, out)
+                return out
+            if schema == "foxglove.CompressedImage":
+                frame = codec.scan_jpeg(m.data)[1]
+            else:
+                frame = codec.decode_image(schema, bytes(m.data))[1]
+        except DataError as err:
+            raise EpisodeError(
+                f"cannot decode frame: {err.message}",
+                path=self.path,
+                stream=stream,
+                time_ns=m.log_time,
+            ) from err
+        if out is not None:
+            if out.shape != frame.shape:
+                raise EpisodeError(
+                    f"frame is {frame.shape}, the stream's first is {out.shape}",
+                    path=self.path,
+                    stream=stream,
+                    time_ns=m.log_time,
+                )
+            out[...] = frame
+            return out
+        return frame
 
     def read_images(
         self, stream: str, *, start_ns: int | None = None, end_ns: int | None = None
     ) -> ImageSeries:
         """All frames of an image stream in [start_ns, end_ns) (log time), stacked."""
-        times: list[int] = []
-        frames: list[np.ndarray] = []
-        for t, frame in self.iter_images(stream, start_ns=start_ns, end_ns=end_ns):
-            times.append(t)
-            frames.append(frame)
-        if not frames:
-            shape = self._image_shape(stream)
-            return ImageSeries(np.zeros(0, np.int64), np.zeros((0, *shape), np.uint8))
-        return ImageSeries(np.asarray(times, np.int64), np.stack(frames))
+        messages = list(self.iter_messages(stream, start_ns=start_ns, end_ns=end_ns))
+        times = np.array([m.publish_time for m in messages], np.int64)
+        if not messages:
+            return ImageSeries(times, np.zeros((0, *self._image_shape(stream)), np.uint8))
+        first = self._frame(stream, messages[0], None)
+        frames = np.empty((len(messages), *first.shape), np.uint8)
+        frames[0] = first
+        for i, m in enumerate(messages[1:], start=1):
+            self._frame(stream, m, frames[i])
+        return ImageSeries(times, frames)
 
     def _image_shape(self, stream: str) -> tuple[int, ...]:
         info = self.sensors.get(stream)
@@ -361,15 +432,35 @@ class EpisodeReader:
         are read too and filtered by event time.
         """
         lo = None if start_ns is None else max(0, start_ns - _EVENT_SLACK_NS)
-        parts = [
-            self._decode("evetac", m, codec.decode_events)[1]
-            for m in self.iter_raw("evetac", start_ns=lo, end_ns=end_ns)
-        ]
-        events = np.concatenate(parts) if parts else np.zeros(0, EVENT_DTYPE)
-        if len(events) and np.any(np.diff(events["t"]) < 0):
-            events = events[np.argsort(events["t"], kind="stable")]
+        channel = self._channel("evetac")
+        _, chunks, offsets = self._chunks.select(channel.id, start_ns=lo, end_ns=end_ns)
+        blobs: list[memoryview] = []
+        bases: list[np.ndarray] = []
+        counts: list[np.ndarray] = []
+        cuts = np.flatnonzero(np.diff(chunks)) + 1
+        for part in np.split(np.arange(len(chunks)), cuts) if len(chunks) else []:
+            chunk = self._summary.chunk_indexes[int(chunks[part[0]])]
+            buf = self._chunks.records(chunk)
+            found = codec.locate_event_blobs(
+                np.frombuffer(buf, np.uint8), offsets[part], channel.id
+            )
+            if found is None:  # not our exact serialisation: decode packet by packet
+                found = self._scan_packets(buf, offsets[part])
+            pub, start, end = found
+            blobs.extend(
+                buf[int(s0) : int(e0)] for s0, e0 in zip(start, end, strict=True) if e0 > s0
+            )
+            bases.append(pub // 1000 * 1000)
+            counts.append((end - start) // PACKED_EVENT_DTYPE.itemsize)
+        events, t = _unpack_events(
+            b"".join(blobs),
+            np.concatenate(bases) if bases else np.zeros(0, np.int64),
+            np.concatenate(counts) if counts else np.zeros(0, np.int64),
+        )
+        if len(t) and np.any(t[1:] < t[:-1]):
+            order = np.argsort(t, kind="stable")
+            events, t = events[order], t[order]
         if start_ns is not None or end_ns is not None:
-            t = events["t"]
             keep = np.ones(len(events), bool)
             if start_ns is not None:
                 keep &= t >= start_ns
@@ -431,9 +522,31 @@ class EpisodeReader:
                 return np.ascontiguousarray(img[..., ::-1]) if img.ndim == 3 else img
         return None
 
-    def _decode(self, stream: str, message: Message, fn: Any) -> Any:
+    def _scan_packets(
+        self, buf: memoryview, offsets: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-packet fallback of :func:`codec.locate_event_blobs` (fields in any order)."""
+        pubs, starts, ends = [], [], []
+        for o in offsets.tolist():
+            _op, length, _ch, _seq, log, _pub = struct.unpack_from("<BQHIQQ", buf, o)
+            payload = buf[o + 31 : o + 9 + length]
+            try:
+                stamp, span = codec.scan_event_packet(payload)
+            except DataError as err:
+                raise EpisodeError(
+                    f"cannot decode event packet: {err.message}",
+                    path=self.path,
+                    stream="evetac",
+                    time_ns=log,
+                ) from err
+            pubs.append(stamp)
+            starts.append(o + 31 + span[0])
+            ends.append(o + 31 + span[1])
+        return np.array(pubs, np.int64), np.array(starts, np.int64), np.array(ends, np.int64)
+
+    def _decode(self, stream: str, message: Message | RawMessage, fn: Any) -> Any:
         try:
-            return fn(message.data)
+            return fn(bytes(message.data))
         except Exception as err:  # DataError, protobuf DecodeError
             raise EpisodeError(
                 f"cannot decode message: {err}",

@@ -1,0 +1,145 @@
+"""Direct access to one stream's messages through the file's chunk and message indexes.
+
+mcap's generic reader parses every record of every chunk it touches in Python and merges them
+through a heap; with one chunk per stream (see the writer) a stream's messages can instead be
+sliced straight out of a memory map (uncompressed chunks) or one decompressed buffer (lz4, zstd)
+at the offsets the message indexes give. Payloads are returned as zero-copy memoryviews.
+
+Record layouts (MCAP spec): Chunk = opcode u8, length u64, message_start_time u64,
+message_end_time u64, uncompressed_size u64, uncompressed_crc u32, compression (u32 length +
+bytes), records (u64 length + bytes); Message = opcode u8, length u64, channel_id u16,
+sequence u32, log_time u64, publish_time u64, data.
+"""
+
+from __future__ import annotations
+
+import mmap
+import struct
+from collections.abc import Iterator
+from typing import IO, NamedTuple
+
+import numpy as np
+from mcap.records import ChunkIndex
+from mcap.summary import Summary
+
+from ..errors import EpisodeError
+
+_MESSAGE_INDEX = 0x07
+_CHUNK = 0x06
+_MESSAGE = 0x05
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
+
+
+class RawMessage(NamedTuple):
+    """One message: log and publish time (ns), sequence, and its payload (zero-copy view)."""
+
+    log_time: int
+    publish_time: int
+    sequence: int
+    data: memoryview
+
+
+class ChunkAccess:
+    """Chunk and message-index reads over a memory map of the file."""
+
+    def __init__(self, f: IO[bytes], summary: Summary) -> None:
+        self._map = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        self._view = memoryview(self._map)
+        self._summary = summary
+        self._cached: tuple[int, memoryview] | None = None
+
+    def close(self) -> None:
+        self._cached = None
+        try:
+            self._view.release()
+            self._map.close()
+        except BufferError:  # a caller still holds a payload view: the map goes with it
+            pass
+
+    def message_index(self, offset: int) -> tuple[np.ndarray, np.ndarray]:
+        """(log times, record offsets) of a message index record, int64 each."""
+        opcode, _length, _channel, nbytes = struct.unpack_from("<BQHI", self._map, offset)
+        if opcode != _MESSAGE_INDEX:
+            raise EpisodeError(f"corrupt message index at byte {offset}")
+        pairs = np.frombuffer(self._map, "<u8", count=nbytes // 8, offset=offset + 15).reshape(
+            -1, 2
+        )
+        return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+
+    def records(self, chunk: ChunkIndex) -> memoryview:
+        """The chunk's uncompressed records (a view into the map when stored uncompressed)."""
+        if self._cached is not None and self._cached[0] == chunk.chunk_start_offset:
+            return self._cached[1]
+        at = chunk.chunk_start_offset
+        if self._map[at] != _CHUNK:
+            raise EpisodeError(f"no chunk record at byte {at}")
+        (clen,) = struct.unpack_from("<I", self._map, at + 9 + 28)
+        rec_at = at + 9 + 28 + 4 + clen
+        (rlen,) = struct.unpack_from("<Q", self._map, rec_at)
+        data = self._view[rec_at + 8 : rec_at + 8 + rlen]
+        if chunk.compression == "":
+            out = data
+        elif chunk.compression == "zstd":
+            import zstandard
+
+            out = memoryview(
+                zstandard.ZstdDecompressor().decompress(
+                    data, max_output_size=chunk.uncompressed_size
+                )
+            )
+        elif chunk.compression == "lz4":
+            import lz4.frame
+
+            out = memoryview(lz4.frame.decompress(data))
+        else:
+            raise EpisodeError(f"unsupported chunk compression {chunk.compression!r}")
+        self._cached = (chunk.chunk_start_offset, out)
+        return out
+
+    def select(
+        self, channel_id: int, *, start_ns: int | None = None, end_ns: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(log times, chunk numbers, record offsets) of the channel's messages with log time in
+        [start_ns, end_ns), sorted by log time (ties in file order)."""
+        picks: list[tuple[np.ndarray, np.ndarray, int]] = []
+        for k, chunk in enumerate(self._summary.chunk_indexes):
+            off = chunk.message_index_offsets.get(channel_id)
+            if off is None:
+                continue
+            if start_ns is not None and chunk.message_end_time < start_ns:
+                continue
+            if end_ns is not None and chunk.message_start_time >= end_ns:
+                continue
+            times, offsets = self.message_index(off)
+            keep = np.ones(len(times), bool)
+            if start_ns is not None:
+                keep &= times >= start_ns
+            if end_ns is not None:
+                keep &= times < end_ns
+            picks.append((times[keep], offsets[keep], k))
+        if not picks:
+            empty = np.zeros(0, np.int64)
+            return empty, empty, empty
+        times = np.concatenate([p[0] for p in picks])
+        offsets = np.concatenate([p[1] for p in picks])
+        chunks = np.concatenate([np.full(len(p[0]), p[2], np.int64) for p in picks])
+        order = np.lexsort((offsets, chunks, times))
+        return times[order], chunks[order], offsets[order]
+
+    def messages(
+        self, channel_id: int, *, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[RawMessage]:
+        """The channel's messages with log time in [start_ns, end_ns), in log-time order."""
+        _, chunks, offsets = self.select(channel_id, start_ns=start_ns, end_ns=end_ns)
+        for i in range(len(offsets)):
+            buf = self.records(self._summary.chunk_indexes[int(chunks[i])])
+            o = int(offsets[i])
+            opcode, length, channel, seq, log, pub = _MSG_HEAD.unpack_from(buf, o)
+            if opcode != _MESSAGE or channel != channel_id:
+                raise EpisodeError(f"message index points at a foreign record (offset {o})")
+            yield RawMessage(log, pub, seq, buf[o + 31 : o + 9 + length])
+
+
+def gather_u64(u8: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Little-endian u64 at each byte offset ``at`` of a uint8 buffer, vectorised."""
+    return u8[at[:, None] + np.arange(8)].view("<u8").reshape(-1).astype(np.int64)
