@@ -9,10 +9,13 @@ keys/values and the time modulations computed once per observation) and the plai
 the comparison of the two paths is not trivially 0 == 0; outputs must agree within 1e-5.
 
 Figures: p50 / p95 wall-clock milliseconds over ``--runs`` timed calls after ``--warmup`` calls,
-the reference path's p50 and the speed-up ratio ref / fast, the max |fast - ref|, and the
-1-minute load average before and after (other jobs on a shared machine slow every figure).
+the fast path's p50 process CPU time (all threads; with ``--threads 1`` it is close to the latency
+of an idle machine even when other jobs share the CPU), the reference path's p50 and p95, the
+speed-up ratio ref p50 / fast p50, the max |fast - ref|, and the 1-minute load average before
+and after (other jobs on a shared machine slow every wall-clock figure).
 
-Run: ``PYTHONPATH=. .venv/bin/python bench/inference.py [--runs N] [--threads T] [--json]``.
+Run: ``PYTHONPATH=. .venv/bin/python bench/inference.py [--runs N] [--threads T] [--json]``
+(``--only "vit V"`` times MiTaS V+G+E and that one variant).
 The last line is ``speedup_vs_naive: R`` for MiTaS V+G+E on the CPU (targets on a 2-core CPU:
 p50 <= 130 ms and R >= 1.5).
 """
@@ -71,17 +74,19 @@ def _policy(model: str, sensors: str, cotrain: bool, device: torch.device) -> Mi
 
 def _times(
     fn: Callable[[], object], runs: int, warmup: int, sync: Callable[[], None]
-) -> list[float]:
+) -> tuple[list[float], list[float]]:
+    """Sorted wall-clock and process-CPU milliseconds of ``runs`` calls."""
     for _ in range(warmup):
         fn()
     sync()
-    out = []
+    wall, cpu = [], []
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         sync()
-        out.append((time.perf_counter() - t0) * 1e3)
-    return sorted(out)
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+    return sorted(wall), sorted(cpu)
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -89,12 +94,17 @@ def _pct(xs: list[float], q: float) -> float:
     return xs[i]
 
 
-def bench(device: torch.device, runs: int, warmup: int, steps: int) -> list[dict[str, object]]:
+def bench(
+    device: torch.device, runs: int, warmup: int, steps: int, only: str | None = None
+) -> list[dict[str, object]]:
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     obs = _obs(device)
     noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(2)).to(device)
     rows: list[dict[str, object]] = []
-    for model, sensors, cotrain in VARIANTS:
+    variants = VARIANTS
+    if only is not None:
+        variants = [v for v in VARIANTS if f"{v[0]} {v[1]}" in (only, "mitas V+G+E")]
+    for model, sensors, cotrain in variants:
         policy = _policy(model, sensors, cotrain, device)
         with torch.no_grad():
             fast_out = policy.sample(obs, steps=steps, noise=noise)
@@ -106,8 +116,8 @@ def bench(device: torch.device, runs: int, warmup: int, steps: int) -> list[dict
         def run_ref(p: MitasPolicy = policy) -> object:
             return p.sample(obs, steps=steps, noise=noise, cached=False)
 
-        fast = _times(run_fast, runs, warmup, sync)
-        ref = _times(run_ref, runs, warmup, sync)
+        fast, fast_cpu = _times(run_fast, runs, warmup, sync)
+        ref, _ = _times(run_ref, runs, warmup, sync)
         row: dict[str, object] = {
             "device": device.type,
             "model": model,
@@ -115,6 +125,7 @@ def bench(device: torch.device, runs: int, warmup: int, steps: int) -> list[dict
             "cotrain": cotrain,
             "p50_ms": round(_pct(fast, 0.5), 2),
             "p95_ms": round(_pct(fast, 0.95), 2),
+            "cpu_p50_ms": round(_pct(fast_cpu, 0.5), 2),
             "ref_p50_ms": round(_pct(ref, 0.5), 2),
             "ref_p95_ms": round(_pct(ref, 0.95), 2),
             "speedup": round(_pct(ref, 0.5) / _pct(fast, 0.5), 3),
@@ -131,6 +142,7 @@ def main() -> int:
     ap.add_argument("--warmup", type=int, default=3, help="untimed calls first")
     ap.add_argument("--steps", type=int, default=10, help="Euler steps K")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ap.add_argument("--only", default=None, help="MiTaS V+G+E and this variant, e.g. 'vit V'")
     ap.add_argument("--json", action="store_true", help="print a JSON object instead of a table")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -140,7 +152,7 @@ def main() -> int:
         devices.append(torch.device("cuda"))
     rows: list[dict[str, object]] = []
     for dev in devices:
-        rows += bench(dev, args.runs, args.warmup, args.steps)
+        rows += bench(dev, args.runs, args.warmup, args.steps, args.only)
     load1 = os.getloadavg()[0]
     target = next(
         r
@@ -170,7 +182,7 @@ def main() -> int:
     )
     hdr = (
         f"{'dev':<4} {'model':<9} {'sensors':<6} {'co':<3} {'p50 ms':>8} {'p95 ms':>8} "
-        f"{'ref p50':>8} {'ref p95':>8} {'x':>6} {'max|diff|':>10}"
+        f"{'cpu p50':>8} {'ref p50':>8} {'ref p95':>8} {'x':>6} {'max|diff|':>10}"
     )
     print(hdr)
     print("-" * len(hdr))
@@ -178,7 +190,8 @@ def main() -> int:
         print(
             f"{r['device']:<4} {r['model']:<9} {r['sensors']:<6} "
             f"{'yes' if r['cotrain'] else '-':<3} "
-            f"{r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {r['ref_p50_ms']:>8.1f} "
+            f"{r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {r['cpu_p50_ms']:>8.1f} "
+            f"{r['ref_p50_ms']:>8.1f} "
             f"{r['ref_p95_ms']:>8.1f} {r['speedup']:>6.2f} {r['max_abs_diff']:>10.2e}"
         )
     print(f"load average after: {load1:.2f}")
