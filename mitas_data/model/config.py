@@ -13,8 +13,9 @@ Sensors are named by their batch keys: ``wrist`` (V), ``gelsight`` (G), ``evetac
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from typing import Final, Literal
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Final, Literal
 
 from mitas_data.errors import ConfigError
 
@@ -170,6 +171,34 @@ class ModelConfig:
         if self.model == "sparsh-x":
             return grid
         return grid + self.extra_tokens
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples become lists); ``from_dict`` inverts it."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, tuple):
+                v = list(v)
+            elif isinstance(v, dict):
+                v = {k: list(x) if isinstance(x, tuple) else x for k, x in v.items()}
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
+        """Rebuild a config written by ``to_dict``; unknown keys are a ``ConfigError``."""
+        known = {f.name for f in fields(cls)}
+        for key in data:
+            if key not in known:
+                raise ConfigError("unknown model config key", field=str(key))
+        kw = dict(data)
+        if "sensors" in kw:
+            kw["sensors"] = tuple(kw["sensors"])
+        if "stem_widths" in kw:
+            kw["stem_widths"] = {k: tuple(v) for k, v in kw["stem_widths"].items()}
+        if "patch" in kw:
+            kw["patch"] = dict(kw["patch"])
+        return cls(**kw)
 
     def label(self) -> str:
         """E.g. ``mitas V+G co-train``."""

@@ -51,3 +51,14 @@ def test_presets() -> None:
     with pytest.raises(ConfigError) as err:
         preset("big")
     assert err.value.field == "preset"
+
+
+def test_to_dict_round_trip_through_json() -> None:
+    import json
+
+    for cfg in (preset("mitas", sensors="V+G", cotrain=True), preset("tiny"), preset("vit")):
+        again = ModelConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+        assert again == cfg
+    with pytest.raises(ConfigError) as err:
+        ModelConfig.from_dict({"dimension": 3})
+    assert err.value.field == "dimension"
