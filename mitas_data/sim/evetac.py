@@ -161,32 +161,37 @@ class EventCamera:
         y = (logs - ref[None]) / thr[None]  # (S, H) in thresholds above the reference
         y_prev = np.concatenate([((prev - ref) / thr)[None], y[:-1]], axis=0)
         lo, hi = np.floor(y), np.ceil(y)
-        q = np.empty(y.shape, np.float64)  # reference level after each render (thresholds)
-        cur = np.zeros(y.shape[1], np.float64)
+        q = np.zeros((s_len + 1, y.shape[1]), np.float32)  # reference level (thresholds)
+        cur = q[0].copy()
         for k in range(s_len):  # the reference follows the render, one clamp per render
             np.maximum(cur, lo[k], out=cur)
             np.minimum(cur, hi[k], out=cur)
-            q[k] = cur
-        q_prev = np.concatenate([np.zeros((1, q.shape[1])), q[:-1]], axis=0)
-        n = (q - q_prev).astype(np.int64)
-        kk, aa = np.nonzero(n)
-        self.ref[pix] = ref + q[-1] * thr
+            q[k + 1] = cur
+        self.ref[pix] = ref + q[-1].astype(np.float64) * thr
+        step = q[1:] - q[:-1]  # crossings per render (whole thresholds, signed)
+        # pixel-major order, so the events come out sorted per pixel
+        aa, kk = np.divmod(np.flatnonzero(np.ascontiguousarray(step.T)), s_len)
         if kk.size == 0:
             e = np.empty(0, np.int64)
             return e, e.copy(), np.empty(0, np.uint8)
-        cnt = np.abs(n[kk, aa])
-        sgn = np.sign(n[kk, aa])
+        n_k = step[kk, aa].astype(np.int64)
+        cnt = np.abs(n_k)
+        sgn = np.sign(n_k)
         rep = np.repeat(np.arange(kk.size), cnt)
         j = np.arange(rep.size) - np.repeat(np.cumsum(cnt) - cnt, cnt) + 1
         k_e, a_e, s_e = kk[rep], aa[rep], sgn[rep]
-        level = q_prev[k_e, a_e] + s_e * j
+        level = q[k_e, a_e].astype(np.float64) + s_e * j
         y0, y1 = y_prev[k_e, a_e], y[k_e, a_e]
         span = np.where(np.abs(y1 - y0) > 1e-9, y1 - y0, 1.0)
         frac = np.clip((level - y0) / span, 0.0, 1.0 - 1e-9)
         te = t[k_e] - dt + (frac * dt).astype(np.int64)
+        # per pixel, renders come in time order and crossings within a render in level order,
+        # so times already ascend within a pixel (a stable sort is the safety net)
+        key = a_e * np.int64(1 << 40) + (te - (int(t[0]) - dt))
+        if key.size > 1 and not bool((key[1:] >= key[:-1]).all()):
+            order = np.argsort(key, kind="stable")
+            te, a_e, s_e = te[order], a_e[order], s_e[order]
         # refractory: per pixel, t'_i = max(t_i, t'_{i-1} + R) = i R + cummax(t_j - j R)
-        order = np.lexsort((te, a_e))
-        te, a_e, s_e = te[order], a_e[order], s_e[order]
         first = np.r_[True, a_e[1:] != a_e[:-1]]
         grp_start = np.flatnonzero(first)
         rank = np.arange(te.size) - np.repeat(grp_start, np.diff(np.r_[grp_start, te.size]))

@@ -89,30 +89,40 @@ class GelSightRenderer:
         self._xx, self._yy = xx, yy
         cx, cy = (w - 1) / 2, (h - 1) / 2
         r2 = ((xx - cx) / w) ** 2 + ((yy - cy) / h) ** 2
-        self._vignette = (1.0 - 0.9 * r2)[..., None].astype(np.float32)
+        self._vignette2 = (1.0 - 0.9 * r2).astype(np.float32)
+        self._vignette = self._vignette2[..., None]
         self._center = (cx, cy)
         bank = np.random.default_rng(0x6E15)  # sensor noise frames; the episode rng picks one
         self._noise = bank.normal(0.0, cfg.noise_sigma, (16, h, w, 3)).astype(np.float32)
         self._cache: tuple[bytes | None, np.ndarray] | None = None
+        self._imprints: dict[tuple[tuple[float, ...], float], tuple[np.ndarray, np.ndarray]] = {}
 
     def _shear_px(self, s: np.ndarray) -> tuple[float, float, float]:
         mmpp = self.cfg.mm_per_px
         return float(s[0]) / mmpp, -float(s[1]) / mmpp, float(s[2])
 
-    def _warp(self, height: np.ndarray, s: np.ndarray) -> np.ndarray:
+    def _affine(self, s: np.ndarray) -> np.ndarray | None:
+        """2 x 3 image warp of shear ``s`` (du, dv mm, dtheta rad); None when negligible."""
         dc, dr, dth = self._shear_px(s)
         if abs(dc) < 1e-3 and abs(dr) < 1e-3 and abs(dth) < 1e-5:
-            return height
+            return None
         m = cv2.getRotationMatrix2D(self._center, float(np.degrees(dth)), 1.0)
         m[0, 2] += dc
         m[1, 2] += dr
+        return m
+
+    def _warp(
+        self, img: np.ndarray, m: np.ndarray | None, border: float | tuple[float, ...]
+    ) -> np.ndarray:
+        if m is None:
+            return img
         return cv2.warpAffine(
-            height,
+            img,
             m,
             (self.cfg.width, self.cfg.height),
             flags=cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_CONSTANT,
-            borderValue=-100.0,
+            borderValue=border,
         )
 
     def _displaced_markers(self, weight: np.ndarray, shear: np.ndarray) -> np.ndarray:
@@ -125,16 +135,42 @@ class GelSightRenderer:
             acc += cv2.remap(self._markers, self._xx - fx, self._yy - fy, cv2.INTER_LINEAR)
         return acc / len(shear)
 
-    def render_float(self, height: np.ndarray, shear: np.ndarray, grip_scale: float) -> np.ndarray:
-        """Noise-free RGB float32 image (H, W, 3), 0..255."""
+    def imprint(self, height: np.ndarray, indent_mm: float) -> tuple[np.ndarray, np.ndarray]:
+        """Shaded gel (H, W, 3) float32 and contact weight (H, W) of the unsheared contact."""
+        cfg = self.cfg
+        pen = penetration(height, indent_mm)
+        img = shade(deform(pen, cfg.pyramid_sigmas_px, cfg.pyramid_weights), cfg.mm_per_px, cfg)
+        return img, contact_weight(pen)
+
+    def render_float(
+        self,
+        height: np.ndarray,
+        shear: np.ndarray,
+        grip_scale: float,
+        *,
+        pose_key: tuple[float, ...] = (),
+    ) -> np.ndarray:
+        """Noise-free RGB float32 image (H, W, 3), 0..255.
+
+        The imprint of the unsheared contact is computed once per (``pose_key``, grip) and
+        moved rigidly with the exposure's mean shear (gel deformation follows the object); the
+        markers are displaced per sub-exposure (motion blur).
+        """
         cfg = self.cfg
         indent = cfg.indent_mm * max(grip_scale, 0.0) ** (2.0 / 3.0)
-        pen = penetration(self._warp(height, shear.mean(axis=0)), indent)
-        img = shade(deform(pen, cfg.pyramid_sigmas_px, cfg.pyramid_weights), cfg.mm_per_px, cfg)
-        markers = self._displaced_markers(contact_weight(pen), shear)
-        img *= (1.0 - cfg.marker_darkness * markers)[..., None]
-        img *= self._vignette
-        return img
+        key = (pose_key, indent) if pose_key else None
+        hit = self._imprints.get(key) if key is not None else None
+        if hit is None:
+            hit = self.imprint(height, indent)
+            if key is not None:
+                self._imprints[key] = hit
+                if len(self._imprints) > 16:
+                    self._imprints.pop(next(iter(self._imprints)))
+        gel, weight = hit
+        m = self._affine(shear.mean(axis=0))
+        img = self._warp(gel, m, cfg.background_rgb)
+        markers = self._displaced_markers(self._warp(weight, m, 0.0), shear)
+        return img * ((1.0 - cfg.marker_darkness * markers) * self._vignette2)[..., None]
 
     def render(
         self,
@@ -147,8 +183,9 @@ class GelSightRenderer:
     ) -> np.ndarray:
         """RGB uint8 (H, W, 3) frame with sensor noise drawn from ``rng``.
 
-        ``pose_key`` names the in-hand pose ``height`` was cast at; with it, a frame whose state
-        equals the previous frame's reuses the noise-free render (the gel is static).
+        ``pose_key`` names the in-hand pose ``height`` was cast at; with it, the imprint is
+        cached per pose, and a frame whose state equals the previous frame's reuses the
+        noise-free render (the gel is static).
         """
         key = (
             (
@@ -162,10 +199,10 @@ class GelSightRenderer:
         if key is not None and self._cache is not None and self._cache[0] == key:
             img = self._cache[1]  # static gel: only the sensor noise changes
         else:
-            img = self.render_float(height, shear, grip_scale)
+            img = self.render_float(height, shear, grip_scale, pose_key=pose_key)
             self._cache = (key, img)
-        noisy = img + self._noise[int(rng.integers(len(self._noise)))]
-        return np.clip(noisy + 0.5, 0, 255).astype(np.uint8)
+        noise = self._noise[int(rng.integers(len(self._noise)))]
+        return cv2.add(img, noise, dtype=cv2.CV_8U)  # rounded, saturated
 
     def reference(self) -> np.ndarray:
         """The no-contact frame (gel, markers, vignette; no noise) as RGB uint8."""
