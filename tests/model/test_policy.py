@@ -140,6 +140,9 @@ def test_cotrain_loss_drops_evetac_for_half_the_batch() -> None:
     changed["evetac"][kept] = torch.rand(b - b // 2, 1, 16, 120, 160) - 0.5
     other = policy.loss(changed, generator=torch.Generator().manual_seed(seed))
     assert not torch.equal(base, other)  # the other half does
+    other.backward()
+    grad = dict(policy.encoder.named_parameters())["stems.evetac.proj.weight"].grad
+    assert grad is not None and grad.abs().sum() > 0  # and the Evetac stem is trained
 
 
 @pytest.mark.parametrize("name", ["mitas", "sparsh-x", "vit"])
