@@ -21,10 +21,22 @@ def demo(
     task: Annotated[
         list[str] | None, typer.Option(help="Sim task(s); default: every task.", show_default=False)
     ] = None,
-    episodes: Annotated[int, typer.Option(min=1, help="Episodes per task.")] = 3,
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes per task.")] = 6,
     seed: Annotated[int, typer.Option(help="Seed; the same seed gives the same files.")] = 0,
+    train_steps: Annotated[int, typer.Option(min=0, help="Training steps (0: record only).")] = 400,
+    config: Annotated[
+        Path | None,
+        typer.Option(help="Training options (TOML); default: those of examples/train_tiny.toml."),
+    ] = None,
+    rollouts: Annotated[int, typer.Option(min=0, help="Closed-loop rollouts per task.")] = 5,
 ) -> None:
-    """Record sim episodes for each task, validate them and print their summary."""
+    """Record sim episodes for each task, validate and summarise them, train a tiny policy, and
+    evaluate it offline on held-out episodes and closed loop in the simulated rig."""
+    from mitas_data.pipeline import DEMO_TRAIN_OPTIONS
+    from mitas_data.train import TrainConfig
+
+    options = TrainConfig.from_toml(config).to_dict() if config else dict(DEMO_TRAIN_OPTIONS)
+    options.pop("steps", None)
     with progress_bar() as bar:
         jobs: dict[str, TaskID] = {}
 
@@ -33,7 +45,16 @@ def demo(
                 jobs[step] = bar.add_task(step, total=total)
             bar.update(jobs[step], completed=done)
 
-        result = run_demo(out, tasks=task, episodes=episodes, seed=seed, progress=progress)
+        result = run_demo(
+            out,
+            tasks=task,
+            episodes=episodes,
+            seed=seed,
+            train_steps=train_steps,
+            train_options=options,
+            rollouts=rollouts,
+            progress=progress,
+        )
     table = Table(title="episodes", box=None)
     for col in ("file", "task", "duration s", "MB", "success", "valid"):
         table.add_column(col)
@@ -56,6 +77,28 @@ def demo(
     console.print(f"episodes written to {result.out / 'episodes'}")
     if not result.valid:
         raise typer.Exit(code=1)
+    if result.train is not None:
+        t = result.train
+        console.print(
+            f"trained {t.parameters['total']:,} parameters for {t.steps} steps: loss "
+            f"{t.final_loss:.4f}; run in {result.run}",
+            highlight=False,
+        )
+    if result.offline is not None:
+        norm = result.offline.normalised
+        console.print(
+            f"offline action MSE (normalised) on {result.offline.episodes} held-out episodes: "
+            + ", ".join(f"{k} {v:.3f}" for k, v in norm.items())
+            + f"; {result.offline_path}",
+            highlight=False,
+        )
+    for name, ev in result.closed_loop.items():
+        lo, hi = ev.ci95
+        console.print(
+            f"closed loop on {name}: {ev.successes}/{ev.episodes} = {ev.success_rate:.0%} "
+            f"(95 % interval {lo:.0%}–{hi:.0%}); rollouts in {ev.rollouts[0].path.parent}",
+            highlight=False,
+        )
 
 
 def register(app: typer.Typer) -> None:
