@@ -1,0 +1,112 @@
+"""Episodes in the Rerun viewer: ``visualize([ep.mcap, ...], save="out.rrd")``.
+
+Every stream on one timeline, laid out by a default blueprint (one tab per episode); see
+:mod:`mitas_data.viz.episode` for the entities. Episodes are logged one after the other and
+each one slice at a time, so several long episodes fit in one recording without being held in
+memory together. Importing this package imports rerun (``import mitas_data`` alone does not).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import rerun as rr
+
+from mitas_data.episode import EpisodeReader
+from mitas_data.errors import MitasError, UsageError
+
+from .blueprint import EpisodeLayout, default_blueprint
+from .episode import TIMELINE, EpisodeLogger, LoggedEpisode, VizConfig, entity_name
+
+__all__ = [
+    "TIMELINE",
+    "EpisodeLayout",
+    "EpisodeLogger",
+    "LoggedEpisode",
+    "VizConfig",
+    "default_blueprint",
+    "entity_name",
+    "layouts_for",
+    "open_recording",
+    "visualize",
+]
+
+APPLICATION_ID = "mitas"
+
+
+def layouts_for(
+    paths: Sequence[Path], *, attention: bool = False
+) -> list[tuple[Path, str, EpisodeLayout]]:
+    """(path, entity name, layout) of each episode, from the file indexes (nothing decoded)."""
+    out: list[tuple[Path, str, EpisodeLayout]] = []
+    names: list[str] = []
+    for path in paths:
+        with EpisodeReader(path) as ep:
+            streams = frozenset(s for s, v in ep.streams.items() if v.count)
+            name = entity_name(Path(path), names)
+            names.append(name)
+            title = f"{name} · {ep.info.task}"
+        out.append((Path(path), name, EpisodeLayout(f"/{name}", title, streams, attention)))
+    return out
+
+
+def open_recording(
+    layouts: Sequence[EpisodeLayout],
+    *,
+    save: Path | None,
+    config: VizConfig,
+    recording_id: str | None = None,
+    spawn: bool = True,
+) -> rr.RecordingStream:
+    """A recording stream with the default blueprint, saving to ``save`` or, without it,
+    streaming to a newly spawned viewer (``spawn``) or to nothing (tests)."""
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, send_properties=False)
+    blueprint = default_blueprint(layouts, event_trail_ns=config.event_trail_ns)
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(save, default_blueprint=blueprint)
+    elif spawn:
+        try:
+            rec.spawn(default_blueprint=blueprint)
+        except Exception as err:  # no display, no viewer binary, ...
+            raise UsageError(
+                f"cannot start the Rerun viewer: {err}",
+                hint="save the recording instead: --save OUT.rrd",
+            ) from err
+    return rec
+
+
+def visualize(
+    paths: Sequence[str | os.PathLike[str]],
+    *,
+    save: str | os.PathLike[str] | None = None,
+    config: VizConfig | None = None,
+    spawn: bool = True,
+    progress: Callable[[LoggedEpisode], None] | None = None,
+) -> list[LoggedEpisode]:
+    """Log episodes into one recording: saved to ``save`` (``.rrd``) or shown in a new viewer."""
+    if not paths:
+        raise UsageError("no episode files given")
+    cfg = config or VizConfig()
+    plan = layouts_for([Path(p) for p in paths])
+    target = Path(save) if save is not None else None
+    if target is not None and target.suffix != ".rrd":
+        raise UsageError("the recording must be saved as a .rrd file", path=target)
+    rec = open_recording([lay for _, _, lay in plan], save=target, config=cfg, spawn=spawn)
+    logger = EpisodeLogger(rec, cfg)
+    logged: list[LoggedEpisode] = []
+    try:
+        for path, name, _ in plan:
+            done = logger.log(path, name)
+            rec.flush()
+            logged.append(done)
+            if progress:
+                progress(done)
+    except MitasError:
+        raise
+    finally:
+        rec.flush()
+        rec.disconnect()
+    return logged
