@@ -13,7 +13,7 @@ import typer
 from mitas_data.errors import MitasError
 
 from ._console import err_console
-from .commands import demo, evaluate, info, record, recover, train, validate
+from .commands import demo, evaluate, info, record, recover, train, validate, windows
 
 app = typer.Typer(
     name="mitas",
@@ -23,7 +23,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-for module in (demo, record, info, validate, recover, train, evaluate):
+for module in (demo, record, info, validate, recover, windows, train, evaluate):
     module.register(app)
 
 

@@ -30,8 +30,11 @@ def demo(
     ] = None,
     rollouts: Annotated[int, typer.Option(min=0, help="Closed-loop rollouts per task.")] = 5,
 ) -> None:
-    """Record sim episodes for each task, validate and summarise them, train a tiny policy, and
-    evaluate it offline on held-out episodes and closed loop in the simulated rig."""
+    """Run the main job on the simulated rig, end to end.
+
+    Record sim episodes for each task, validate and summarise them, train a tiny policy, and
+    evaluate it offline on held-out episodes and closed loop in the simulated rig.
+    """
     from mitas_data.pipeline import DEMO_TRAIN_OPTIONS
     from mitas_data.train import TrainConfig
 

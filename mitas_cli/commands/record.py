@@ -32,8 +32,11 @@ def record(
     ] = 0,
     overwrite: Annotated[bool, typer.Option(help="Replace existing episode files.")] = False,
 ) -> None:
-    """Record episodes. With --rig sim, a scripted expert with privileged state acts in the
-    simulated rig and every sensor stream is rendered at its own rate."""
+    """Record episodes from a rig (default: the simulated rig).
+
+    With --rig sim, a scripted expert with privileged state acts in the simulated rig and every
+    sensor stream is rendered at its own rate.
+    """
     if rig != "sim":
         raise UsageError(
             f"rig {rig!r}: only the simulated rig ('--rig sim') is available in this version"
