@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from mitas_data.errors import ConfigError, DataError
-from mitas_data.model import MitasPolicy, ModelConfig, build_model, preset
+from mitas_data.model import MitasPolicy, ModelConfig, build_model, parse_sensors, preset
 
 from .conftest import make_batch, perturb_zero_init
 from .test_params import PAPER
@@ -46,6 +46,16 @@ def test_tiny_every_sensor_subset(sensors: str) -> None:
     actions = policy.sample(batch, steps=3)
     assert actions.shape == (2, 16, 4)
     assert policy.encode(batch).shape == (2, policy.config.tokens_per_obs(), 64)
+
+
+@pytest.mark.parametrize("sensors", ["V", "G+E", "V+E", "V+G+E"])
+def test_small_sparsh_sensor_subsets(sensors: str) -> None:
+    cfg = ModelConfig(model="sparsh-x", sensors=parse_sensors(sensors), **SMALL_SPARSH)
+    policy = build_model(cfg)
+    batch = make_batch(2)
+    assert torch.isfinite(policy.loss(batch))
+    assert policy.encode(batch).shape == (2, policy.config.tokens_per_obs(), 32)
+    assert policy.sample(batch, steps=2).shape == (2, 16, 4)
 
 
 def test_only_configured_keys_are_required() -> None:
