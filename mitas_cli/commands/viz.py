@@ -33,12 +33,10 @@ def viz(
     from mitas_data.viz import VizConfig, visualize
 
     files = episode_files(paths)
-    cfg = VizConfig(events=events, event_bin_ns=int(round(event_bin_ms * 1e6)))
+    cfg = VizConfig(events=events, event_bin_ns=round(event_bin_ms * 1e6))
     with progress_bar() as bar:
         job = bar.add_task("logging episodes", total=len(files))
-        logged = visualize(
-            files, save=save, config=cfg, progress=lambda _ep: bar.advance(job)
-        )
+        logged = visualize(files, save=save, config=cfg, progress=lambda _ep: bar.advance(job))
     rows = sum(sum(ep.rows.values()) for ep in logged)
     where = f"saved {save}" if save is not None else "sent to the viewer"
     console.print(f"{len(logged)} episode(s), {rows} rows: {where}", highlight=False)

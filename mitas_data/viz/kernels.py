@@ -80,7 +80,7 @@ def gelsight_difference(
 class PhaseConfig:
     """How contact phases are cut from the Evetac activation."""
 
-    smooth_ns: int = 100_000_000  # running-maximum window, ns (bridges the gaps between bursts)
+    smooth_ns: int = 300_000_000  # running-maximum window, ns (bridges the gaps between bursts)
     quiet_quantile: float = 0.2  # the quiet level is this quantile of the activation
     spread_k: float = 6.0  # threshold = quiet + k · median absolute deviation ...
     min_fraction: float = 0.1  # ... and at least quiet + this share of (peak − quiet)
@@ -90,11 +90,13 @@ class PhaseConfig:
 @dataclass(frozen=True, slots=True)
 class Phases:
     """Contact phases over a time series: ``label`` (N,) index into :data:`PHASES` per sample,
-    ``threshold`` (activation units) and the ``intervals`` as (phase, start_ns, end_ns)."""
+    ``threshold`` (activation units), the ``intervals`` as (phase, start_ns, end_ns) and the
+    running-maximum ``window_ns`` used."""
 
     label: NDArray[np.int8]
     threshold: float
     intervals: tuple[tuple[str, int, int], ...]
+    window_ns: int = 0
 
     def names(self) -> list[str]:
         return [PHASES[int(i)] for i in self.label]
@@ -139,7 +141,7 @@ def contact_phases(
     if t.shape != a.shape:
         raise DataError(f"times {t.shape} and activation {a.shape} differ in length")
     if len(a) == 0:
-        return Phases(np.zeros(0, np.int8), 0.0, ())
+        return Phases(np.zeros(0, np.int8), 0.0, (), cfg.smooth_ns)
     quiet = float(np.quantile(a, cfg.quiet_quantile))
     mad = float(np.median(np.abs(a - np.median(a))))
     peak = float(a.max())
@@ -159,7 +161,7 @@ def contact_phases(
     intervals = tuple(
         (PHASES[int(label[s])], int(t[s]), int(t[e - 1])) for s, e in zip(starts, ends, strict=True)
     )
-    return Phases(label, thr, intervals)
+    return Phases(label, thr, intervals, cfg.smooth_ns)
 
 
 def phase_means(
