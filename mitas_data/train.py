@@ -348,7 +348,7 @@ def train(
     model: nn.Module = policy
     if env.world > 1:
         model = nn.parallel.DistributedDataParallel(
-            policy, device_ids=[dev.index] if dev.type == "cuda" else None
+            Objective(policy), device_ids=[dev.index] if dev.type == "cuda" else None
         )
     sampler = StepBatchSampler(
         n=len(train_ds),
@@ -379,11 +379,7 @@ def train(
     try:
         for step, batch in zip(range(start, config.steps), loader, strict=True):
             set_lr(opt, config, step)
-            loss = policy_loss(
-                model,
-                to_model_batch(batch, dev),
-                step_generator(config.seed, step, 1000 + env.rank),
-            )
+            loss = policy_loss(model, to_model_batch(batch, dev), config, step, env)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             grad = float(nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip))
@@ -434,19 +430,72 @@ def train(
         if metrics is not None:
             metrics.close()
     if env.world > 1:
-        dist.barrier()
+        dist.barrier()  # rank 0 has written the final checkpoint
+        last_ckpt = latest_checkpoint(out)
     if last_ckpt is None:
         raise CheckpointError("run ended without a checkpoint", path=out)
     return TrainResult(out, last_ckpt, config.steps, loss_v, val_v, policy.count_parameters())
 
 
+class Objective(nn.Module):
+    """Stateless adapter that exposes the policy's loss as ``forward``, so that DDP (which
+    all-reduces gradients in its forward/backward hooks) can call it."""
+
+    def __init__(self, policy: MitasPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, batch: Mapping[str, torch.Tensor], **kwargs: Any) -> torch.Tensor:
+        return self.policy.loss(batch, **kwargs)
+
+
+def sample_noise(
+    seed: int, step: int, positions: range, *, horizon: int, action_dim: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Flow-matching draws (x0 (B, H, d_a), t (B,)) of the given positions of a step's global
+    batch: each a pure function of (seed, step, position), so any split across processes draws
+    the same numbers as one process."""
+    x0, t = [], []
+    for pos in positions:
+        g = step_generator(seed, step, 10_000 + pos)
+        x0.append(torch.randn(horizon, action_dim, generator=g))
+        t.append(torch.rand(1, generator=g))
+    return torch.stack(x0), torch.cat(t)
+
+
 def policy_loss(
-    model: nn.Module, batch: Mapping[str, torch.Tensor], generator: torch.Generator
+    model: nn.Module, batch: Mapping[str, torch.Tensor], config: TrainConfig, step: int, env: Dist
 ) -> torch.Tensor:
-    """Forward through DDP when wrapped (so gradients are all-reduced), else directly."""
-    if isinstance(model, nn.parallel.DistributedDataParallel):
-        return model(batch, generator=generator)  # type: ignore[no-any-return]
-    return model.loss(batch, generator=generator)  # type: ignore[operator,no-any-return]
+    """The loss of this process's shard of step ``step``'s global batch.
+
+    Under DDP the shard's masked mean is rescaled by its share of the global mask count (summed
+    across processes), so the all-reduced gradient equals that of the global batch's loss.
+    """
+    n = int(batch["action"].shape[0])
+    per = config.batch_size // env.world
+    policy = cast(
+        MitasPolicy,
+        model.module.policy if isinstance(model, nn.parallel.DistributedDataParallel) else model,
+    )
+    cfg = policy.config
+    noise, t = sample_noise(
+        config.seed,
+        step,
+        range(env.rank * per, env.rank * per + n),
+        horizon=cfg.horizon,
+        action_dim=cfg.action_dim,
+    )
+    dev = batch["action"].device
+    gen = step_generator(config.seed, step, 1)  # co-training's split (same on every rank)
+    kwargs = {"noise": noise.to(dev), "t": t.to(dev), "generator": gen}
+    if not isinstance(model, nn.parallel.DistributedDataParallel):
+        return policy.loss(batch, **kwargs)  # type: ignore[arg-type]
+    mask = batch.get("action_mask")
+    count = (mask.sum() if mask is not None else torch.tensor(n * cfg.horizon)).to(torch.float64)
+    total = count.clone()
+    dist.all_reduce(total)
+    loss: torch.Tensor = model(batch, **kwargs)
+    return loss * (count * env.world / total.clamp_min(1.0)).to(loss.dtype)
 
 
 def _model_config_json(mcfg: ModelConfig) -> dict[str, Any]:

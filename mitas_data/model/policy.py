@@ -111,11 +111,15 @@ class MitasPolicy(nn.Module):
         *,
         generator: torch.Generator | None = None,
         sensors: tuple[str, ...] | None = None,
+        noise: Tensor | None = None,
+        t: Tensor | None = None,
     ) -> Tensor:
         """Masked flow-matching loss of one batch (scalar).
 
         ``sensors`` forces one sensor subset for every sample; otherwise a co-trained model drops
-        Evetac for half the batch and other models use their deployed sensors.
+        Evetac for half the batch and other models use their deployed sensors. ``noise`` (B, H,
+        d_a) and ``t`` (B,) replace the draws from ``generator`` (the trainer passes per-sample
+        draws so that a batch split across processes sees the same noise as a whole one).
         """
         x1 = batch.get("action")
         if x1 is None:
@@ -129,8 +133,16 @@ class MitasPolicy(nn.Module):
             )
         b = x1.shape[0]
         dev = x1.device
-        x0 = torch.randn(x1.shape, generator=generator, device=dev, dtype=x1.dtype)
-        t = torch.rand(b, generator=generator, device=dev, dtype=x1.dtype)
+        x0 = (
+            torch.randn(x1.shape, generator=generator, device=dev, dtype=x1.dtype)
+            if noise is None
+            else noise.to(dev, x1.dtype)
+        )
+        if t is None:
+            t = torch.rand(b, generator=generator, device=dev, dtype=x1.dtype)
+        if x0.shape != x1.shape or t.shape != (b,):
+            raise DataError(f"noise {tuple(x0.shape)} / t {tuple(t.shape)} do not fit the batch")
+        t = t.to(dev, x1.dtype)
         xt, u = flow_pair(x1, x0, t)
         if sensors is None and cfg.cotrain and b >= 2:
             order = torch.randperm(b, generator=generator, device="cpu").to(dev)
