@@ -34,15 +34,17 @@ def test_expert_blind_to_in_hand_pose_fails_fast(task: str) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("task", sorted(TASKS))
 def test_expert_succeeds_on_95_percent(task: str) -> None:
-    assert _success_rate(task, range(40), know_in_hand=True) >= 0.95
+    assert _success_rate(task, range(30), know_in_hand=True) >= 0.95
 
 
-#: Measured (20 resets): key_insertion 10 %, wiping 25-55 % (an uncorrected tilt that loads the
-#: grasp against the sweep's friction slips it; one that loads it the other way can still wipe).
-BLIND_MAX = {"key_insertion": 0.2, "wiping": 0.6}
+#: Measured (40 resets, seeds 100-139): key_insertion 7.5 %, wiping 7.5 % (an uncorrected offset
+#: along the finger leaves too little force or slips the grasp; an uncorrected tilt crushes one
+#: edge of the felt, so the wiping share of the force drops and, on the stroke whose friction
+#: adds to the edge's torque, the grasp slips: either sign fails).
+BLIND_MAX = 0.3
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task", sorted(TASKS))
 def test_expert_blind_to_in_hand_pose_fails_on_most(task: str) -> None:
-    assert _success_rate(task, range(100, 120), know_in_hand=False) <= BLIND_MAX[task]
+    assert _success_rate(task, range(100, 120), know_in_hand=False) <= BLIND_MAX

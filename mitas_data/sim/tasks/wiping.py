@@ -1,14 +1,18 @@
-"""Board wiping: press a felt eraser, held with a random in-hand tilt, along a marked line.
+"""Board wiping: press a felt eraser, held at a random in-hand pose, back and forth on a line.
 
-The whiteboard is a wall (normal -x). The felt face (50 x 30 mm, 4.5 mm thick, 2 N/mm)
+The whiteboard is a wall (normal -x). The felt face (50 x 30 mm, 3.5 mm thick, 2 N/mm)
 compresses; ink wears off by Archard's law (pressure x sliding distance): a point of the line
-is wiped once it has had the dose of a full face pass at 2.5 N (too little force leaves the
-mark). An uncorrected in-hand tilt crushes the felt at one edge until the block's hard edge
-drags on the board (the arm yields, force and friction jump).
-Friction and edge loading put a torque on the grasp: past 60 % of its friction limit the grasp
-micro-slips (event bursts, no visible pose change), past 100 % it slips (the imprint rotates;
-kinetic friction is lower, so a slip tends to run on), past 8 deg the eraser is lost.
-Success: >= 90 % of the line wiped without the eraser slipping out.
+is wiped once the face passes over it have pressed it with 7 N in total (a forward and a back
+stroke at 3.5 N or more; too little force leaves the mark). An in-hand offset along the finger
+that is not corrected changes the felt's compression (force) by the same millimetres; an
+uncorrected in-hand tilt crushes the felt at one edge until the block's hard edge drags on the
+board (the arm yields: the felt's share of the force, which wipes, drops; friction jumps).
+Friction and edge loading put a torque on the grasp, whose sign follows the stroke direction,
+so on one of the two strokes the edge load adds to the friction torque, whatever the tilt's
+sign: past 60 % of its friction limit the grasp micro-slips (event bursts, no visible pose
+change), past 100 % it slips (the imprint rotates; kinetic friction is lower, so a slip tends
+to run on), past 3 deg the grasp is lost.
+Success: >= 90 % of the line wiped without the eraser slipping in the grasp.
 """
 
 from __future__ import annotations
@@ -25,17 +29,18 @@ FACE_X_MM = 48.0  # felt face along the object axis
 FACE_W_MM = 50.0
 FACE_H_MM = 30.0
 FELT_N_PER_MM = 2.0  # whole face, uniform compression
-WIPE_DOSE_N = 2.5  # a point is wiped after a full face pass at 2.5 N (Archard wear dose)
-FELT_MM = 4.5  # felt thickness: beyond this the block's hard edge meets the board
+WIPE_DOSE_N = 7.0  # a point is wiped after face passes totalling 7 N (Archard wear dose)
+FELT_MM = 3.5  # felt thickness: beyond this the block's hard edge meets the board
 HARD_FRICTION = 0.5  # plastic edge on the board
 KINETIC_RATIO = 0.7  # kinetic / static friction of the grasp
 BOARD_FRICTION = 0.3
 LINE_LEN_MM = 120.0
 LINE_BINS = 240
-SLIP_OUT_RAD = math.radians(8.0)  # gross slip beyond this loses the grasp
+SLIP_OUT_RAD = math.radians(3.0)  # gross slip beyond this loses the grasp
 SUCCESS_COVERAGE = 0.9
 BOARD_X_MM = 450.0
 TARGET_FORCE_N = 5.0
+SWEEP_MM = 4.0  # expert's stroke speed per control step (60 mm/s)
 
 
 def _contact(c0: float, a: float) -> tuple[float, float]:
@@ -60,8 +65,8 @@ def _contact(c0: float, a: float) -> tuple[float, float]:
 class Wiping(Task):
     name = "wiping"
     description = (
-        "wipe a marked line on a whiteboard with an eraser held at a random in-hand tilt; keep "
-        "the force in band, slip shows in the events first"
+        "wipe a marked line back and forth with an eraser held at a random in-hand offset and "
+        "tilt; keep the force in band, slip shows in the events first"
     )
     max_steps = 150
 
@@ -236,11 +241,17 @@ class Wiping(Task):
             if abs(goal[0] - self.ee[0]) < 0.1 or self._press_steps > 8:
                 self._expert_phase = "sweep"
             return a
-        if phase == "sweep":
+        if phase == "sweep":  # forward stroke
             end = y0 + LINE_LEN_MM + FACE_W_MM / 2 + 6.0 - fy
-            goal = (press_x, min(self.ee[1] + 3.0, end), z, yaw_goal)
+            goal = (press_x, min(self.ee[1] + SWEEP_MM, end), z, yaw_goal)
             if self.ee[1] >= end - 0.1:
+                self._expert_phase = "sweep_back"
+            return self.ee_action(goal, gain=1.0, lim_mm=SWEEP_MM, lim_rad=0.02)
+        if phase == "sweep_back":  # and back: the friction torque on the grasp reverses
+            start = y0 - FACE_W_MM / 2 - 6.0 - fy
+            goal = (press_x, max(self.ee[1] - SWEEP_MM, start), z, yaw_goal)
+            if self.ee[1] <= start + 0.1:
                 self._expert_phase = "retract"
-            return self.ee_action(goal, gain=1.0, lim_mm=3.0, lim_rad=0.02)
+            return self.ee_action(goal, gain=1.0, lim_mm=SWEEP_MM, lim_rad=0.02)
         goal = (x - 30.0 - fx, self.ee[1], z, self.ee[3])
         return self.ee_action(goal, gain=0.6, lim_mm=6.0, lim_rad=0.02)
