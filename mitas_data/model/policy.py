@@ -133,13 +133,14 @@ class MitasPolicy(nn.Module):
             )
         b = x1.shape[0]
         dev = x1.device
+        gdev = generator.device if generator is not None else dev  # a CPU generator draws on CPU
         x0 = (
-            torch.randn(x1.shape, generator=generator, device=dev, dtype=x1.dtype)
+            torch.randn(x1.shape, generator=generator, device=gdev, dtype=x1.dtype).to(dev)
             if noise is None
             else noise.to(dev, x1.dtype)
         )
         if t is None:
-            t = torch.rand(b, generator=generator, device=dev, dtype=x1.dtype)
+            t = torch.rand(b, generator=generator, device=gdev, dtype=x1.dtype).to(dev)
         if x0.shape != x1.shape or t.shape != (b,):
             raise DataError(f"noise {tuple(x0.shape)} / t {tuple(t.shape)} do not fit the batch")
         t = t.to(dev, x1.dtype)
@@ -159,7 +160,8 @@ class MitasPolicy(nn.Module):
     # --- inference -------------------------------------------------------------------------
     def _noise(self, batch: int, device: torch.device, generator: torch.Generator | None) -> Tensor:
         shape = (batch, self.config.horizon, self.config.action_dim)
-        return torch.randn(shape, generator=generator, device=device)
+        gdev = generator.device if generator is not None else device
+        return torch.randn(shape, generator=generator, device=gdev).to(device)
 
     @torch.no_grad()
     def sample(

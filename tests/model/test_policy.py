@@ -175,3 +175,18 @@ def test_attention_weights_sum_to_one(name: str) -> None:
     assert (actions - policy.sample(batch, steps=4, noise=noise)).abs().max().item() < 1e-5
     _, last = policy.sample_with_attention(batch, steps=4, noise=noise)
     assert last.steps == (3,) and last.weights.shape[0] == 1
+
+
+def test_loss_takes_explicit_noise_and_times() -> None:
+    policy = build_model(preset("tiny", sensors="V+G"))
+    perturb_zero_init(policy, seed=5)
+    batch = make_batch(3, seed=4)
+    g = torch.Generator().manual_seed(9)
+    x0 = torch.randn(3, 16, 4, generator=g)
+    t = torch.rand(3, generator=g)
+    drawn = policy.loss(batch, generator=torch.Generator().manual_seed(9))
+    given = policy.loss(batch, noise=x0, t=t)
+    assert torch.equal(drawn, given)
+    assert not torch.equal(given, policy.loss(batch, noise=x0, t=t.flip(0)))
+    with pytest.raises(DataError):
+        policy.loss(batch, noise=x0[:2], t=t)
