@@ -16,7 +16,7 @@ from mitas_data.episode import EpisodeReader
 from mitas_data.errors import DataError, MissingStreamError, StatsMismatchError
 from mitas_data.stats import STATS_FILE, NormStats
 from mitas_data.windows import WindowConfig, cut_windows, index_episode, parse_sensors
-from tests.test_windows import write_episode
+from tests.test_windows import build_cache_in_child, write_episode
 
 
 @pytest.fixture(scope="module")
@@ -156,23 +156,22 @@ def test_cache_is_bounded(tmp_path: Path):
     assert sorted(p.name.split("-")[0] for p in cdir.iterdir()) == ["ep", "img"]
 
 
-def _build(args: tuple[str, str]) -> list[str]:
-    root, cdir = args
-    ds = WindowDataset(root, cache_dir=cdir)
-    return [str(float(ds[i]["evetac"].sum())) for i in range(len(ds))]
-
-
 def test_two_concurrent_builders(tmp_path: Path):
     root = tmp_path / "d"
     for i in range(2):
         write_episode(root / f"e{i}.mcap", seed=20 + i, index=i)
     cdir = tmp_path / "c"
-    ctx = mp.get_context("fork")  # like DataLoader workers; spawn re-imports torch (slow)
+    ctx = mp.get_context("spawn")  # fresh interpreters, torch-free helper: no fork hazards
     with ctx.Pool(2) as pool:
-        a, b = pool.map(_build, [(str(root), str(cdir))] * 2)
-    assert a == b
+        a, b = pool.map(build_cache_in_child, [(str(root), str(cdir), "V+G+E")] * 2)
+    assert a == b and len(a) == 2 * 4
     assert not [p for p in cdir.iterdir() if p.name.startswith(".")]
-    assert WindowDataset(root, cache_dir=cdir).cache_built == []
+    ds = WindowDataset(root, cache_dir=cdir)
+    assert ds.cache_built == []  # everything the two builders left is reused as is
+    ref = WindowDataset(root, cache_dir=tmp_path / "fresh")
+    for i in (0, len(ds) - 1):
+        assert torch.equal(ds[i]["evetac"], ref[i]["evetac"])
+        assert torch.equal(ds[i]["wrist"], ref[i]["wrist"])
 
 
 def test_stats_stored_beside_data_and_checked(data: Path, cache: Path, tmp_path: Path):

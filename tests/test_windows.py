@@ -92,6 +92,27 @@ def write_episode(
     return Episode(path, action_ns, actions, frame_ns, events)
 
 
+def build_cache_in_child(args: tuple[str, str, str]) -> dict[str, str]:
+    """Prepare every episode of a folder in a cache (run in a spawned process; torch-free).
+
+    Returns entry name → sha256 of its arrays, for comparison across builders."""
+    import hashlib
+
+    from mitas_data.window_cache import WindowCache, prepare_episode
+
+    root, cdir, sensors = args
+    cache = WindowCache(Path(cdir), 2**40)
+    for f in sorted(Path(root).glob("*.mcap")):
+        prepare_episode(cache, f, WindowConfig(), parse_sensors(sensors))
+    out = {}
+    for key in sorted(cache.used):
+        h = hashlib.sha256()
+        for f in sorted((Path(cdir) / key).glob("*.npy")):
+            h.update(np.load(f).tobytes())
+        out[key] = h.hexdigest()
+    return out
+
+
 @pytest.fixture(scope="module")
 def episode(tmp_path_factory: pytest.TempPathFactory) -> Episode:
     return write_episode(tmp_path_factory.mktemp("win") / "ep.mcap")
