@@ -90,11 +90,13 @@ class WindowConfig:
                 raise ConfigError(f"must be two positive sizes, got {hw}", field=name)
             object.__setattr__(self, name, (int(hw[0]), int(hw[1])))
         if self.evetac_source not in ("events", "frames"):
-            raise ConfigError(f"must be 'events' or 'frames', got {self.evetac_source!r}",
-                              field="evetac_source")  # fmt: skip
+            raise ConfigError(
+                f"must be 'events' or 'frames', got {self.evetac_source!r}", field="evetac_source"
+            )
         if self.start_policy not in ("repeat", "drop"):
-            raise ConfigError(f"must be 'repeat' or 'drop', got {self.start_policy!r}",
-                              field="start_policy")  # fmt: skip
+            raise ConfigError(
+                f"must be 'repeat' or 'drop', got {self.start_policy!r}", field="start_policy"
+            )
         if not (float(self.event_scale) > 0.0):
             raise ConfigError(f"must be > 0, got {self.event_scale}", field="event_scale")
 
@@ -151,8 +153,9 @@ def parse_sensors(spec: str | Sequence[str]) -> tuple[str, ...]:
         name = raw.strip()
         name = _LETTERS.get(name.upper(), name.lower()) if name else name
         if name not in SENSORS:
-            raise ConfigError(f"unknown sensor {raw!r}; use V, G, E or {', '.join(SENSORS)}",
-                              field="sensors")  # fmt: skip
+            raise ConfigError(
+                f"unknown sensor {raw!r}; use V, G, E or {', '.join(SENSORS)}", field="sensors"
+            )
         out.add(name)
     if "wrist" not in out:
         raise ConfigError("every sensor subset includes the wrist camera (V)", field="sensors")
@@ -272,8 +275,9 @@ def index_episode(
     if "evetac" in sensors and config.evetac_source == "events":
         info = reader.sensors.get("evetac")
         if info is None or info.width <= 0 or info.height <= 0:
-            raise MissingStreamError("evetac sensor resolution is not recorded",
-                                     path=reader.path, stream="evetac")  # fmt: skip
+            raise MissingStreamError(
+                "evetac sensor resolution is not recorded", path=reader.path, stream="evetac"
+            )
         event_hw = (int(info.height), int(info.width))
         first_event = int(reader.streams["evetac"].first_ns)
 
@@ -307,8 +311,9 @@ def action_targets(
     action_max: NDArray[np.float32] | None = None,
 ) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
     """Action chunks ``[K, H, 4]`` (normalised when min/max are given) and masks ``[K, H]``."""
-    chunks, mask = action_chunks(index.actions, horizon=config.horizon,
-                                 indices=index.obs_action[rows])  # fmt: skip
+    chunks, mask = action_chunks(
+        index.actions, horizon=config.horizon, indices=index.obs_action[rows]
+    )
     if action_min is not None and action_max is not None:
         chunks = minmax_normalize(chunks, action_min, action_max)
     return chunks, mask
@@ -357,26 +362,42 @@ def cut_windows(
                 raise DataError("episode was indexed without events", path=index.path)
             steps = index.history[r].reshape(-1)
             starts = index.action_ns[steps] - config.window_ns
-            ev = reader.read_events(start_ns=int(starts.min()),
-                                    end_ns=int(starts.max()) + config.window_ns)  # fmt: skip
-            frames = stack_events(*split_events(ev), starts_ns=starts, window_ns=config.window_ns,
-                                  n_bins=config.evetac_frames, sensor_hw=index.event_hw,
-                                  out_hw=(h, w), scale=config.event_scale)  # fmt: skip
+            ev = reader.read_events(
+                start_ns=int(starts.min()), end_ns=int(starts.max()) + config.window_ns
+            )
+            frames = stack_events(
+                *split_events(ev),
+                starts_ns=starts,
+                window_ns=config.window_ns,
+                n_bins=config.evetac_frames,
+                sensor_hw=index.event_hw,
+                out_hw=(h, w),
+                scale=config.event_scale,
+            )
             arr = frames.reshape(k, n_obs, 1, config.evetac_frames, h, w)
         else:
             idx = index.sample_idx[s][r]  # [K, n_obs, n]
             decoded = _read_frames(reader, index, stream, idx.reshape(-1))
             small = {i: resize_frames(f[None], (h, w))[0] for i, f in decoded.items()}
             if stream == "evetac_frames":
-                arr = np.stack([event_frames_to_signed(np.stack([small[int(i)] for i in row]))
-                                for row in idx.reshape(-1, idx.shape[-1])])  # fmt: skip
+                arr = np.stack(
+                    [
+                        event_frames_to_signed(np.stack([small[int(i)] for i in row]))
+                        for row in idx.reshape(-1, idx.shape[-1])
+                    ]
+                )
                 arr = arr.reshape(k, n_obs, 1, config.evetac_frames, h, w)
             else:
-                arr = np.stack([stack_unit(np.stack([small[int(i)] for i in row]))
-                                for row in idx.reshape(-1, idx.shape[-1])])  # fmt: skip
+                arr = np.stack(
+                    [
+                        stack_unit(np.stack([small[int(i)] for i in row]))
+                        for row in idx.reshape(-1, idx.shape[-1])
+                    ]
+                )
                 arr = arr.reshape(k, n_obs, 3 * config.n_frames(s), h, w)
         out[s] = arr[:, 0] if n_obs == 1 else arr
-    out["action"], out["action_mask"] = action_targets(index, r, config, action_min=action_min,
-                                                       action_max=action_max)  # fmt: skip
+    out["action"], out["action_mask"] = action_targets(
+        index, r, config, action_min=action_min, action_max=action_max
+    )
     out["time_ns"] = index.obs_ns[r]
     return out
