@@ -267,3 +267,17 @@ def test_missing_stream_names_file_and_stream(tmp_path: Path):
         assert err.value.stream == "gelsight" and err.value.path == ep.path
         with pytest.raises(MissingStreamError, match="evetac_frames"):
             index_episode(r, WindowConfig(evetac_source="frames"), ("wrist", "evetac"))
+
+
+def test_windowing_modules_do_not_import_torch():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, mitas_data.windows, mitas_data.stats, mitas_data.window_cache, "
+        "mitas_data.functional; print('torch' in sys.modules, 'rerun' in sys.modules)"
+    )
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
+                         env={"PYTHONPATH": str(root)}, check=True)  # fmt: skip
+    assert out.stdout.split() == ["False", "False"]
