@@ -49,7 +49,10 @@ class WristCamera:
         self._r_ee = np.stack([right, down, fwd])  # rows: camera axes in EE coordinates
         self._o_ee = np.asarray(cfg.offset_mm, float)
         self._k = (cfg.focal_px, (cfg.width - 1) / 2, (cfg.height - 1) / 2)
-        self._fingers = self._render_fingers()
+        fimg, fmask = self._render_fingers()
+        self._fingers = (fimg, fmask > 127)
+        self._wall = np.empty((cfg.height, cfg.width, 3), np.uint8)
+        self._wall[:] = _WALL_RGB
         bank = np.random.default_rng(0xCA3)  # sensor noise frames; the episode rng picks one
         self._noise = np.round(bank.normal(0.0, cfg.noise_sigma, (16, cfg.height, cfg.width, 3)))
         self._noise = self._noise.astype(np.int16)
@@ -104,9 +107,7 @@ class WristCamera:
     ) -> np.ndarray:
         """View from EE pose ``ee`` (mm, rad): scene ``polygons`` (world), then the object's top
         face (outlines in the object frame at in-hand ``obj_pose`` (u, v, theta)), then fingers."""
-        h, w = self.cfg.height, self.cfg.width
-        img = np.empty((h, w, 3), np.uint8)
-        img[:] = _WALL_RGB
+        img = self._wall.copy()
         c, s = math.cos(-ee[3]), math.sin(-ee[3])
         for pts, rgb in polygons:
             d = pts - np.array(ee[:3])
@@ -120,6 +121,6 @@ class WristCamera:
             loc = np.stack([pu, pv, np.full(len(ring), obj_top_mm)], axis=1)
             self._fill(img, self._to_cam(loc), (176, 150, 92))
         fimg, fmask = self._fingers
-        np.copyto(img, fimg, where=fmask > 127)
+        np.copyto(img, fimg, where=fmask)
         noisy = img.astype(np.int16) + self._noise[int(rng.integers(len(self._noise)))]
         return np.clip(noisy, 0, 255).astype(np.uint8)

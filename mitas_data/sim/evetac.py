@@ -159,14 +159,11 @@ class EventCamera:
             return e, e.copy(), np.empty(0, np.uint8)
         thr, ref = self.threshold[pix], self.ref[pix]
         y = (logs - ref[None]) / thr[None]  # (S, H) in thresholds above the reference
-        y_prev = np.concatenate([((prev - ref) / thr)[None], y[:-1]], axis=0)
         lo, hi = np.floor(y), np.ceil(y)
         q = np.zeros((s_len + 1, y.shape[1]), np.float32)  # reference level (thresholds)
-        cur = q[0].copy()
         for k in range(s_len):  # the reference follows the render, one clamp per render
-            np.maximum(cur, lo[k], out=cur)
-            np.minimum(cur, hi[k], out=cur)
-            q[k + 1] = cur
+            np.maximum(q[k], lo[k], out=q[k + 1])
+            np.minimum(q[k + 1], hi[k], out=q[k + 1])
         self.ref[pix] = ref + q[-1].astype(np.float64) * thr
         step = q[1:] - q[:-1]  # crossings per render (whole thresholds, signed)
         # pixel-major order, so the events come out sorted per pixel
@@ -181,7 +178,8 @@ class EventCamera:
         j = np.arange(rep.size) - np.repeat(np.cumsum(cnt) - cnt, cnt) + 1
         k_e, a_e, s_e = kk[rep], aa[rep], sgn[rep]
         level = q[k_e, a_e].astype(np.float64) + s_e * j
-        y0, y1 = y_prev[k_e, a_e], y[k_e, a_e]
+        y1 = y[k_e, a_e]
+        y0 = np.where(k_e > 0, y[np.maximum(k_e - 1, 0), a_e], ((prev - ref) / thr)[a_e])
         span = np.where(np.abs(y1 - y0) > 1e-9, y1 - y0, 1.0)
         frac = np.clip((level - y0) / span, 0.0, 1.0 - 1e-9)
         te = t[k_e] - dt + (frac * dt).astype(np.int64)
@@ -233,7 +231,16 @@ def to_event_array(t: np.ndarray, pix: np.ndarray, pol: np.ndarray, width: int) 
     Times are floored to whole microseconds, the resolution of a real DVS (and of the format).
     """
     t = (np.asarray(t, np.int64) // 1000) * 1000
-    order = np.lexsort((pix, t))
+    pix = np.asarray(pix, np.int64)
+    if len(t):  # one integer key (us since the first event, pixel): a stable sort as lexsort
+        n_pix = max(int(pix.max()) + 1, 1)
+        span = (int(t.max()) - int(t.min())) // 1000 + 1
+        if span * n_pix < 2**62:
+            order = np.argsort((t - t.min()) // 1000 * n_pix + pix, kind="stable")
+        else:
+            order = np.lexsort((pix, t))
+    else:
+        order = np.empty(0, np.int64)
     ev = np.empty(len(t), EVENT_DTYPE)
     ev["t"] = t[order]
     ev["x"] = (pix[order] % width).astype(np.uint16)
@@ -257,9 +264,9 @@ def integrate_frames(
     frames = np.full(n_win * p, neutral, np.uint8)
     if len(ev):
         idx = win * p + ev["y"].astype(np.int64) * width + ev["x"].astype(np.int64)
-        uniq, inv = np.unique(idx, return_inverse=True)
-        net = np.bincount(inv, weights=np.where(ev["p"] > 0, 1.0, -1.0)).astype(np.int64)
-        frames[uniq] = ((neutral + step * net) % 256).astype(np.uint8)
+        net = np.zeros(n_win * p, np.int64)
+        np.add.at(net, idx, np.where(ev["p"] > 0, 1, -1))
+        frames[idx] = ((neutral + step * net[idx]) % 256).astype(np.uint8)
     return frames.reshape(n_win, height, width)
 
 

@@ -86,7 +86,8 @@ class Wiping(Task):
         self.in_hand = self.in_hand0 = in_hand
         self.shear, self.micro, self.force_n = (0.0, 0.0, 0.0), 0.0, 0.0
         self.osc.q = self.osc.v = 0.0
-        self.dose = np.zeros(LINE_BINS)  # accumulated pressure x sliding distance, N
+        self._dose = np.zeros(LINE_BINS)  # accumulated pressure x sliding distance, N
+        self._wear: list[tuple[float, float, float, float, float]] = []  # ticks not yet in _dose
         self._bin_y = self.line[1] + (np.arange(LINE_BINS) + 0.5) * LINE_LEN_MM / LINE_BINS
         self._face_y = math.nan
         self.slipped_out = False
@@ -142,9 +143,7 @@ class Wiping(Task):
             dy = abs(cy - self._face_y)
             if abs(cmd[2] - self.line[2]) < FACE_H_MM / 2 - 3.0 and dy > 0:
                 # Archard wear: ink removed ~ pressure x sliding distance, per point of the line
-                sf = (self._bin_y - cy) / max(math.cos(oyaw), 0.5)
-                comp = np.clip(c0 - a * sf, 0.0, FELT_MM) * (np.abs(sf) <= FACE_W_MM / 2)
-                self.dose += (FELT_N_PER_MM / FACE_W_MM) * comp * dy
+                self._wear.append((cy, max(math.cos(oyaw), 0.5), c0, a, dy))
         self._face_y = cy
         if self.force_n == 0.0 and f > 0:
             self.osc.kick(-80.0)  # touch-down
@@ -169,8 +168,20 @@ class Wiping(Task):
         return self.state()
 
     @property
+    def dose(self) -> np.ndarray:
+        """Wear dose (N) per bin of the line: the felt's pressure integrated over its sliding."""
+        if self._wear:  # the ticks since the last read, at once (same sums, in tick order)
+            cy, cos, c0, a, dy = (np.array(c)[:, None] for c in zip(*self._wear, strict=True))
+            sf = (self._bin_y[None] - cy) / cos
+            comp = np.clip(c0 - a * sf, 0.0, FELT_MM) * (np.abs(sf) <= FACE_W_MM / 2)
+            wear = (FELT_N_PER_MM / FACE_W_MM) * comp * dy
+            self._dose = np.add.accumulate(np.vstack([self._dose[None], wear]), axis=0)[-1]
+            self._wear.clear()
+        return self._dose
+
+    @property
     def wiped(self) -> np.ndarray:
-        """Which bins of the line are wiped (dose of a full 2.5 N pass or more)."""
+        """Which bins of the line are wiped (a dose of WIPE_DOSE_N or more)."""
         return self.dose >= WIPE_DOSE_N
 
     def coverage(self) -> float:
