@@ -3,6 +3,7 @@ attention to a modality falls when that modality carries no information."""
 
 from __future__ import annotations
 
+import base64
 import csv
 import re
 from pathlib import Path
@@ -15,11 +16,12 @@ import typer
 from typer.testing import CliRunner
 
 from mitas_cli.commands import attention_report as report_cmd
-from mitas_data.attention import MODALITIES, AttentionConfig, attention_report, modality_shares
+from mitas_data.attention import MODALITIES, AttentionConfig, modality_shares, replay_attention
 from mitas_data.episode import EpisodeReader
 from mitas_data.errors import ConfigError, DataError
 from mitas_data.model import build_model
 from mitas_data.train import TrainConfig, train
+from mitas_data.viz.report import ReportFiles
 from tests.test_viz import read_rrd, rrd_verify
 
 
@@ -46,63 +48,71 @@ def run(tmp_path_factory: pytest.TempPathFactory, episode: Path) -> Path:
     return out
 
 
-def test_report_files(tmp_path: Path, run: Path, episode: Path) -> None:
-    cfg = AttentionConfig(flow_steps=2, batch_size=32)
-    files = attention_report(run, episode, tmp_path / "report", cfg)
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory, run: Path, episode: Path) -> ReportFiles:
+    """The report, made through the command line (one replay serves every check)."""
+    app = typer.Typer()
+    report_cmd.register(app)
+    app.command("noop")(lambda: None)  # a second command keeps 'attention-report' a sub-command
+    out = tmp_path_factory.mktemp("report")
+    args = ["attention-report", str(run), str(episode), "--out", str(out)]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MITAS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
+        res = CliRunner().invoke(app, [*args, "--flow-steps", "2", "--batch-size", "64"])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.suffix for p in out.iterdir()) == [".csv", ".html", ".png", ".rrd"]
+    stem = f"{episode.stem}_attention"
+    return ReportFiles(*(out / f"{stem}.{k}" for k in ("rrd", "png", "csv", "html")))
+
+
+def test_csv_has_one_row_per_step_summing_to_one(report: ReportFiles, episode: Path) -> None:
     with EpisodeReader(episode) as ep:
-        n_steps = ep.streams["action"].count
         action_ns = ep.read_actions().times
-    # CSV: one row per control step; vision + gelsight + evetac = 1 at every step
-    with files.csv.open() as f:
+    with report.csv.open() as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == n_steps
     assert [int(r["time_ns"]) for r in rows] == action_ns.tolist()
     shares = np.array([[float(r[m]) for m in MODALITIES] for r in rows])
     np.testing.assert_allclose(shares.sum(axis=1), 1.0, atol=1e-5)
     assert (shares > 0).all()
     assert {r["phase"] for r in rows} <= {"reach", "contact", "free"}
     assert rows[0]["phase"] == "reach"
-    # PNG decodes; HTML embeds it and tabulates every phase seen
-    img = cv2.imread(str(files.png))
+
+
+def test_png_and_html(report: ReportFiles) -> None:
+    img = cv2.imread(str(report.png))
     assert img is not None and img.shape[2] == 3
-    page = files.html.read_text()
+    page = report.html.read_text()
     b64 = re.search(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
     assert b64 is not None
-    for phase in {r["phase"] for r in rows} | {"all"}:
+    assert base64.b64decode(b64.group(1)) == report.png.read_bytes()
+    with report.csv.open() as f:
+        phases = {r["phase"] for r in csv.DictReader(f)}
+    for phase in phases | {"all"}:
         assert f"<tr><th>{phase}</th><td>" in page
-    # RRD verifies and holds the sensor streams and one attention row per step
-    proc = rrd_verify(files.rrd)
+
+
+def test_rrd_verifies_with_streams_and_attention(report: ReportFiles, episode: Path) -> None:
+    proc = rrd_verify(report.rrd)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    back = read_rrd(files.rrd)
+    back = read_rrd(report.rrd)
     prefix = f"/{episode.stem}"
+    with EpisodeReader(episode) as ep:
+        n_steps = ep.streams["action"].count
+        n_frames = ep.streams["evetac_frames"].count
     assert back.rows[f"{prefix}/attention/shares"] == n_steps
     assert back.items[f"{prefix}/attention/shares:scalars"] == 3 * n_steps
-    assert back.rows[f"{prefix}/wrist"] > 0 and back.rows[f"{prefix}/evetac/frames"] > 0
+    assert back.rows[f"{prefix}/evetac/frames"] == n_frames
+    assert back.rows[f"{prefix}/wrist"] > 0
 
 
-def test_cli_writes_the_report(tmp_path: Path, run: Path, episode: Path) -> None:
-    app = typer.Typer()
-    report_cmd.register(app)
-    app.command("noop")(lambda: None)
-    out = tmp_path / "cli"
-    res = CliRunner().invoke(
-        app,
-        [
-            "attention-report",
-            str(run),
-            str(episode),
-            "--out",
-            str(out),
-            "--flow-steps",
-            "1",
-            "--capture",
-            "last",
-            "--batch-size",
-            "64",
-        ],
-    )
-    assert res.exit_code == 0, res.output
-    assert sorted(p.suffix for p in out.iterdir()) == [".csv", ".html", ".png", ".rrd"]
+def test_replay_with_last_step_capture(run: Path, episode: Path) -> None:
+    trace = replay_attention(run, episode, AttentionConfig(flow_steps=1, capture="last"))
+    with EpisodeReader(episode) as ep:
+        assert trace.times_ns.tolist() == ep.read_actions().times.tolist()
+    np.testing.assert_allclose(trace.shares.sum(axis=1), 1.0, atol=1e-9)
+    assert ((trace.extra > 0) & (trace.extra < 1)).all()
+    assert trace.activation_source == "frames"
+    assert len(trace.step_phase) == len(trace.times_ns)
 
 
 def test_modality_shares_reduction() -> None:

@@ -9,10 +9,13 @@ memory together. Importing this package imports rerun (``import mitas_data`` alo
 from __future__ import annotations
 
 import os
+import shutil
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import rerun as rr
+import rerun.blueprint as rrb
 
 from mitas_data.episode import EpisodeReader
 from mitas_data.errors import MitasError, UsageError
@@ -68,14 +71,25 @@ def open_recording(
         save.parent.mkdir(parents=True, exist_ok=True)
         rec.save(save, default_blueprint=blueprint)
     elif spawn:
-        try:
-            rec.spawn(default_blueprint=blueprint)
-        except Exception as err:  # no display, no viewer binary, ...
-            raise UsageError(
-                f"cannot start the Rerun viewer: {err}",
-                hint="save the recording instead: --save OUT.rrd",
-            ) from err
+        _spawn_viewer(rec, blueprint)
     return rec
+
+
+def _spawn_viewer(rec: rr.RecordingStream, blueprint: rrb.Blueprint) -> None:
+    """Start the viewer of the installed rerun-sdk (its ``rerun`` beside this Python)."""
+    hint = "save the recording instead (--save OUT.rrd) and open it where there is a screen"
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise UsageError("cannot open the Rerun viewer: no display (DISPLAY is unset)", hint=hint)
+    here = str(Path(sys.executable).parent)
+    if shutil.which("rerun") is None and (Path(here) / "rerun").exists():
+        os.environ["PATH"] = here + os.pathsep + os.environ.get("PATH", "")
+    try:
+        rec.spawn(default_blueprint=blueprint)
+    except Exception as err:  # no viewer binary, ...
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise UsageError(f"cannot start the Rerun viewer: {first}", hint=hint) from err
 
 
 def visualize(

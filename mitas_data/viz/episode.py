@@ -225,9 +225,9 @@ class EpisodeLogger:
         ref = ep.reference("evetac")
         if ref is not None:
             self._static(out, "evetac/events/reference", rr.Image(ref, draw_order=-10.0))
-        self._static(out, "evetac/events/on", rr.Points2D.from_fields(colors=[ON_COLOR], radii=0.6))
+        self._static(out, "evetac/events/on", rr.Points2D.from_fields(colors=[ON_COLOR], radii=1.0))
         self._static(
-            out, "evetac/events/off", rr.Points2D.from_fields(colors=[OFF_COLOR], radii=0.6)
+            out, "evetac/events/off", rr.Points2D.from_fields(colors=[OFF_COLOR], radii=1.0)
         )
         info = ep.streams["evetac"]
         if info.count == 0:
