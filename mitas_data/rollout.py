@@ -145,10 +145,12 @@ def evaluate_sim(
     flow_steps: int = 10,
     overwrite: bool = False,
     device: str = "cpu",
+    max_steps: int | None = None,
     progress: Callable[[int, int, Rollout], None] | None = None,
 ) -> SimEvaluation:
     """Run ``episodes`` closed-loop rollouts of ``run`` on ``task``; episodes and a JSON summary
-    (``eval_sim.json``) go to ``out``."""
+    (``eval_sim.json``) go to ``out``. ``max_steps`` cuts rollouts shorter than the task's own
+    time limit (a cut rollout that has not succeeded counts as a failure)."""
     from .sim import make_env
     from .sim.record import (
         calibration,
@@ -207,7 +209,7 @@ def evaluate_sim(
                 steps += 1
                 write_samples(w, r.samples)
                 actor.observe(r.samples)
-                if r.done:
+                if r.done or (max_steps is not None and steps >= max_steps):
                     break
             metrics = env.metrics()
             w.set_outcome(success=r.success, extra={**metrics, "steps": str(steps)})

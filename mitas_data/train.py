@@ -38,7 +38,7 @@ from .checkpoint import (
     save_checkpoint,
 )
 from .errors import CheckpointError, ConfigError, UsageError
-from .model import MitasPolicy, ModelConfig, build_model, preset
+from .model import MODEL_KINDS, MitasPolicy, ModelConfig, build_model, preset
 from .sampling import StepBatchSampler
 from .stats import NormStats
 from .windows import WindowConfig
@@ -82,6 +82,10 @@ class TrainConfig:
                 raise ConfigError(f"must be > 0, got {getattr(self, name)}", field=name)
         if not 0 <= self.val_fraction < 1:
             raise ConfigError(f"must be in [0, 1), got {self.val_fraction}", field="val_fraction")
+        if self.model not in MODEL_KINDS:
+            raise ConfigError(
+                f"unknown model {self.model!r}; one of {', '.join(MODEL_KINDS)}", field="model"
+            )
         if self.preset not in ("tiny", "paper"):
             raise ConfigError(f"must be 'tiny' or 'paper', got {self.preset!r}", field="preset")
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
@@ -167,8 +171,9 @@ class Dist:
         return cls(int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0")))
 
 
-def prepare_run(out: Path, config: TrainConfig, *, resume: bool, force: bool) -> None:
-    """Refuse to clobber a run; on resume, the saved configuration must equal ``config``."""
+def check_run(out: Path, config: TrainConfig, *, resume: bool, force: bool) -> None:
+    """Refuse to clobber a run; on resume, the saved configuration must equal ``config``.
+    Writes nothing (see :func:`begin_run`)."""
     cfg_path = out / CONFIG_FILE
     if cfg_path.exists():
         if resume:
@@ -185,10 +190,17 @@ def prepare_run(out: Path, config: TrainConfig, *, resume: bool, force: bool) ->
                 path=out,
                 hint="pass --resume to continue or --force to start over",
             )
-        shutil.rmtree(out / "checkpoints", ignore_errors=True)
-        (out / METRICS_FILE).unlink(missing_ok=True)
     elif resume:
         raise UsageError("nothing to resume: the folder holds no run", path=out)
+
+
+def begin_run(out: Path, config: TrainConfig, *, resume: bool) -> None:
+    """Write the run's configuration (after the data opened); a fresh run clears old files."""
+    cfg_path = out / CONFIG_FILE
+    if resume:
+        return
+    shutil.rmtree(out / "checkpoints", ignore_errors=True)
+    (out / METRICS_FILE).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     tmp = cfg_path.with_name(CONFIG_FILE + ".tmp")
     tmp.write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
@@ -326,14 +338,22 @@ def train(
     dev = torch.device(device if env.world == 1 or device != "cuda" else f"cuda:{env.local_rank}")
     if env.world > 1 and not dist.is_initialized():
         dist.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
-    if env.main:
-        prepare_run(out, config, resume=resume, force=force)
-    if env.world > 1:
-        dist.barrier()
+    check_run(out, config, resume=resume, force=force)
     mcfg = config.model_config()
     ckpt = load_checkpoint(out) if resume and latest_checkpoint(out) else None
     stats = NormStats.from_dict(ckpt.meta["stats"]) if ckpt else None
     train_ds, val_ds = _open_datasets(data, config, mcfg, stats)
+    fingerprint = _fingerprint(train_ds)
+    if ckpt is not None and ckpt.meta["data"]["fingerprint"] != fingerprint:
+        raise UsageError(
+            "--resume with other data than the run was trained on",
+            path=out,
+            hint="resume with the same episode files, or start a new run",
+        )
+    if env.main:
+        begin_run(out, config, resume=resume)
+    if env.world > 1:
+        dist.barrier()
     torch.manual_seed(config.seed)
     policy = build_model(mcfg).to(dev)
     opt = make_optimizer(policy, config)
@@ -369,7 +389,7 @@ def train(
         "stats": train_ds.stats.to_dict(),
         "data": {
             "episodes": [str(p) for p in train_ds.episodes],
-            "fingerprint": _fingerprint(train_ds),
+            "fingerprint": fingerprint,
         },
         "windows": train_ds.describe(),
     }

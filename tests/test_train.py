@@ -124,3 +124,82 @@ def test_bad_options_name_the_field() -> None:
         TrainConfig(batch_size=0)
     with pytest.raises(ConfigError, match="unknown training option"):
         TrainConfig.from_dict({"stepz": 3})
+
+
+def test_optimiser_groups_follow_the_paper() -> None:
+    from mitas_data.model import build_model
+    from mitas_data.train import lr_factor, make_optimizer
+
+    cfg = TrainConfig()  # paper recipe defaults
+    policy = build_model(cfg.model_config())
+    opt = make_optimizer(policy, cfg)
+    enc, head = opt.param_groups
+    assert (enc["name"], enc["lr"], head["name"], head["lr"]) == ("encoder", 1e-5, "head", 1e-4)
+    assert enc["betas"] == head["betas"] == (0.95, 0.999)
+    assert enc["weight_decay"] == head["weight_decay"] == 1e-6
+    n_enc = sum(p.numel() for p in enc["params"])
+    n_head = sum(p.numel() for p in head["params"])
+    assert (n_enc, n_head) == (
+        policy.count_parameters()["perception"],
+        policy.count_parameters()["head"],
+    )
+    assert cfg.grad_clip == 1.0 and cfg.batch_size == 64
+    # warm-up then cosine to zero
+    assert lr_factor(0, steps=100, warmup=10) == pytest.approx(0.1)
+    assert lr_factor(10, steps=100, warmup=10) == pytest.approx(1.0)
+    assert lr_factor(55, steps=100, warmup=10) == pytest.approx(0.5)
+    assert lr_factor(100, steps=100, warmup=10) == pytest.approx(0.0)
+
+
+def test_offline_eval_writes_json(tmp_path: Path, data: Path) -> None:
+    from mitas_data.evaluate import evaluate_offline
+
+    train([data], tmp_path / "run", CFG)
+    out = tmp_path / "run" / "eval.json"
+    m = evaluate_offline(tmp_path / "run", [data], out=out, batch_size=16)
+    saved = json.loads(out.read_text())
+    assert saved["windows"] == m.windows > 0 and saved["episodes"] == 3
+    assert set(saved["mse_normalised"]) == {"dx", "dy", "dz", "dyaw"}
+    assert saved["per_task"]["synthetic"]["windows"] == m.windows
+    # physical MSE = normalised MSE scaled by ((max - min) / 2)² per dimension
+    stats = load_checkpoint(tmp_path / "run").meta["stats"]["action"]
+    for i, d in enumerate(("dx", "dy", "dz", "dyaw")):
+        half = (stats["max"][i] - stats["min"][i]) / 2
+        assert saved["mse_physical"][d] == pytest.approx(
+            saved["mse_normalised"][d] * half**2, rel=1e-3
+        )
+
+
+def test_closed_loop_rollouts_are_valid_episodes(tmp_path: Path, data: Path) -> None:
+    from mitas_data.episode import EpisodeReader
+    from mitas_data.episode.validate import validate_episode
+    from mitas_data.rollout import evaluate_sim
+
+    train([data], tmp_path / "run", CFG)
+    res = evaluate_sim(tmp_path / "run", episodes=2, out=tmp_path / "sim", max_steps=12, seed=3)
+    assert res.episodes == 2 and res.successes == 0  # an untrained policy does not insert a key
+    lo, hi = res.ci95
+    assert lo == 0.0 and 0.6 < hi < 0.7  # Wilson interval of 0/2
+    saved = json.loads((tmp_path / "sim" / "eval_sim.json").read_text())
+    assert saved["successes"] == 0 and len(saved["rollouts"]) == 2
+    for r in res.rollouts:
+        assert validate_episode(r.path) == []
+        with EpisodeReader(r.path) as ep:
+            assert ep.info.operator == "policy:run"
+            assert ep.streams["action"].count == r.steps == 12
+            assert ep.success is False
+
+
+def test_resume_with_other_data_is_refused(tmp_path: Path, data: Path) -> None:
+    def stop_at_2(m) -> None:  # type: ignore[no-untyped-def]
+        if m.step == 2:
+            raise StopError
+
+    with pytest.raises(StopError):
+        train([data], tmp_path / "run", CFG, on_step=stop_at_2)
+    other = tmp_path / "other"
+    for i in range(3):
+        write_synthetic(other / f"ep{i}.mcap", duration_s=2.0, seed=10 + i)
+    with pytest.raises(UsageError, match="other data"):
+        train([other], tmp_path / "run", CFG, resume=True)
+    assert load_checkpoint(tmp_path / "run").step == 2  # nothing overwritten

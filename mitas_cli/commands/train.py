@@ -64,16 +64,22 @@ def train(
         ),
         TimeRemainingColumn(),
     )
-    with Progress(*columns, console=err_console) as bar:
-        job = bar.add_task("train", total=cfg.steps, loss=float("nan"), val="-", sps=0.0)
+    bar = Progress(*columns, console=err_console)  # started at the first step, after data checks
+    job = bar.add_task("train", total=cfg.steps, loss=float("nan"), val="-", sps=0.0)
 
-        def on_step(m: Any) -> None:
-            val = f"{m.val_loss:.4f}" if m.val_loss is not None else bar.tasks[0].fields["val"]
-            bar.update(job, completed=m.step, loss=m.loss, val=val, sps=m.samples_per_s)
+    def on_step(m: Any) -> None:
+        if not bar.live.is_started:
+            bar.start()
+        val = f"{m.val_loss:.4f}" if m.val_loss is not None else bar.tasks[0].fields["val"]
+        bar.update(job, completed=m.step, loss=m.loss, val=val, sps=m.samples_per_s)
 
+    try:
         result = run_training(
             data, out, cfg, resume=resume, force=force, device=dev, on_step=on_step
         )
+    finally:
+        if bar.live.is_started:
+            bar.stop()
     p = result.parameters
     val = "-" if result.final_val_loss is None else f"{result.final_val_loss:.4f}"
     console.print(
