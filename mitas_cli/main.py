@@ -13,7 +13,18 @@ import typer
 from mitas_data.errors import MitasError
 
 from ._console import err_console
-from .commands import demo, evaluate, info, record, recover, train, validate, windows
+from .commands import (
+    attention_report,
+    demo,
+    evaluate,
+    info,
+    record,
+    recover,
+    train,
+    validate,
+    viz,
+    windows,
+)
 
 app = typer.Typer(
     name="mitas",
@@ -23,7 +34,18 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-for module in (demo, record, info, validate, recover, windows, train, evaluate):
+for module in (
+    demo,
+    record,
+    info,
+    validate,
+    recover,
+    windows,
+    train,
+    evaluate,
+    viz,
+    attention_report,
+):
     module.register(app)
 
 
