@@ -80,6 +80,12 @@ class DotPattern:
         return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
+def _reaching(logs: np.ndarray, ref: np.ndarray, thr: np.ndarray) -> np.ndarray:
+    """Columns of ``logs`` (S, A) where some |render - ref| >= thr (A,). Rounding of the
+    difference is monotone, so testing the renders' max and min is exact."""
+    return np.flatnonzero((logs.max(axis=0) - ref >= thr) | (logs.min(axis=0) - ref <= -thr))
+
+
 class EventCamera:
     """Per-pixel DVS state: reference log intensity, threshold, last event time."""
 
@@ -112,7 +118,7 @@ class EventCamera:
         """
         thr_all = self.threshold[pix]
         ref_all = self.ref[pix]
-        hot = np.flatnonzero((np.abs(logs - ref_all[None]) >= thr_all[None]).any(axis=0))
+        hot = _reaching(logs, ref_all, thr_all)
         prev = self.level[pix[hot]]
         self.level[pix] = logs[-1]
         return self._crossings(t, logs[:, hot], pix[hot], prev)
@@ -139,8 +145,10 @@ class EventCamera:
         cand = np.flatnonzero((high - ref >= thr) | (low - ref <= -thr))
         d, rc = np.divmod(cand, p * p)
         r, c = np.divmod(rc, p)
-        logs = ey[:, d, r] * ex[:, d, c]  # (S, C) exact renders of the candidates
-        hot = np.flatnonzero((np.abs(logs - ref[cand][None]) >= thr[cand][None]).any(axis=0))
+        s_len = ey.shape[0]
+        rows = np.take(ey.reshape(s_len, -1), d * p + r, axis=1)
+        logs = rows * np.take(ex.reshape(s_len, -1), d * p + c, axis=1)  # (S, C) exact renders
+        hot = _reaching(logs, ref[cand], thr[cand])
         pix_hot = pix[cand[hot]]
         prev = self.level[pix_hot]
         self.level[pix] = (ey[-1][:, :, None] * ex[-1][:, None, :]).ravel()

@@ -92,7 +92,8 @@ class EvetacStream:
         if ticks[-1].in_hand != self._weights_pose:
             self._weights(ticks[-1].in_hand)
         disp = self.displacement(ticks)
-        moved = np.abs(disp - self._last[None]).max(axis=(0, 2)) > cfg.render_epsilon_px
+        change = np.abs(disp - self._last[None]).reshape(len(t), -1).max(axis=0)
+        moved = change.reshape(-1, 2).max(axis=1) > cfg.render_epsilon_px
         pat = self.pattern
         dots = np.flatnonzero(moved)
         parts_t, parts_i, parts_p = [], [], []

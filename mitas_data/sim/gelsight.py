@@ -88,6 +88,7 @@ class GelSightRenderer:
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
         self._xx, self._yy = xx, yy
         cx, cy = (w - 1) / 2, (h - 1) / 2
+        self._xc, self._yc = xx - cx, yy - cy  # pixel offsets from the image centre
         r2 = ((xx - cx) / w) ** 2 + ((yy - cy) / h) ** 2
         self._vignette2 = (1.0 - 0.9 * r2).astype(np.float32)
         self._vignette = self._vignette2[..., None]
@@ -127,11 +128,10 @@ class GelSightRenderer:
 
     def _displaced_markers(self, weight: np.ndarray, shear: np.ndarray) -> np.ndarray:
         acc = np.zeros_like(self._markers)
-        cx, cy = self._center
         for s in shear:
             dc, dr, dth = self._shear_px(s)
-            fx = weight * (dc + dth * (self._yy - cy))
-            fy = weight * (dr - dth * (self._xx - cx))
+            fx = weight * (dc + dth * self._yc)
+            fy = weight * (dr - dth * self._xc)
             acc += cv2.remap(self._markers, self._xx - fx, self._yy - fy, cv2.INTER_LINEAR)
         return acc / len(shear)
 

@@ -85,6 +85,8 @@ class KeyInsertion(Task):
             self.lock[2] + float(rng.uniform(-15, 15)),
             yaw,
         )
+        self._polys_lock: tuple[float, float, float] | None = None
+        self._polys: list[Polygon] = []
         self._expert_phase = "align"
         self._aim = (0.0, 0.0, 0.0)
         self._attempt = 0
@@ -189,6 +191,12 @@ class KeyInsertion(Task):
         }
 
     def polygons(self) -> list[Polygon]:
+        if self._polys_lock != self.lock:  # static scene: built once per reset
+            self._polys = self._scene()
+            self._polys_lock = self.lock
+        return self._polys
+
+    def _scene(self) -> list[Polygon]:
         x, y, z = self.lock
         return [
             (_rect(x, y - 22, y + 22, z - 35, z + 30), (150, 150, 158)),  # escutcheon plate

@@ -88,6 +88,8 @@ class Wiping(Task):
         self.osc.q = self.osc.v = 0.0
         self._dose = np.zeros(LINE_BINS)  # accumulated pressure x sliding distance, N
         self._wear: list[tuple[float, float, float, float, float]] = []  # ticks not yet in _dose
+        self._polys_key: bytes | None = None
+        self._polys: list[Polygon] = []
         self._bin_y = self.line[1] + (np.arange(LINE_BINS) + 0.5) * LINE_LEN_MM / LINE_BINS
         self._face_y = math.nan
         self.slipped_out = False
@@ -201,6 +203,14 @@ class Wiping(Task):
         }
 
     def polygons(self) -> list[Polygon]:
+        wiped = self.wiped
+        key = wiped.tobytes()
+        if self._polys_key != key:  # the board changes only where ink wears off
+            self._polys = self._scene(wiped)
+            self._polys_key = key
+        return self._polys
+
+    def _scene(self, wiped: np.ndarray) -> list[Polygon]:
         x, y0, z = self.line
         board = np.array(
             [
@@ -216,7 +226,7 @@ class Wiping(Task):
         inner[:, 1] += np.array([4, -4, -4, 4])
         inner[:, 2] += np.array([4, 4, -4, -4])
         polys: list[Polygon] = [(board, (160, 160, 165)), (inner, (235, 235, 232))]
-        edges = np.flatnonzero(np.diff(np.r_[0, (~self.wiped).astype(np.int8), 0]))
+        edges = np.flatnonzero(np.diff(np.r_[0, (~wiped).astype(np.int8), 0]))
         step = LINE_LEN_MM / LINE_BINS
         for b0, b1 in zip(edges[::2], edges[1::2], strict=True):  # unwiped runs of the line
             ya, yb = y0 + b0 * step, y0 + b1 * step
