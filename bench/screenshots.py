@@ -2,12 +2,13 @@
 Chromium, each to a screenshot.
 
 Installs Debian's ``xvfb xauth mesa-vulkan-drivers chromium`` when missing (``apt-get update``
-first; needs root and the package mirror). Without ``--rrd``/``--html`` it makes them: one sim
-episode, ``mitas viz --save`` of it, a tiny training run on it and ``mitas attention-report``.
+first; needs root and the package mirror). Without ``--rrd``/``--html`` it makes them: two sim
+episodes, ``mitas viz --save`` of both, a tiny training run and ``mitas attention-report``.
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/screenshots.py [--out docs/viz] [--rrd X.rrd]
 [--html X.html] [--run RUN]``. Writes ``rerun_viewer.png`` and ``report_chromium.png`` into
-``--out`` and prints their paths and sizes. The Rerun screenshot is taken after the viewer has
+``--out`` (and ``rerun_attention.png``, the report's recording, when it made the report) and
+prints their paths and sizes. The Rerun screenshot is taken after the viewer has
 loaded the file (``--screenshot-to``), with the file's default blueprint.
 """
 
@@ -49,22 +50,22 @@ def ensure_packages() -> None:
     )
 
 
-def make_artefacts(work: Path, run: Path | None) -> tuple[Path, Path]:
-    """A sim episode's recording and an attention report on it."""
+def make_artefacts(work: Path, run: Path | None) -> tuple[Path, Path, Path]:
+    """A recording of two sim episodes, and an attention report (its .rrd and .html)."""
     from mitas_data.attention import AttentionConfig, attention_report
     from mitas_data.sim import record_sim
     from mitas_data.train import TrainConfig, train
     from mitas_data.viz import visualize
 
     os.environ.setdefault("MITAS_CACHE_DIR", str(work / "cache"))
-    (ep,) = record_sim(work / "data", episodes=1, seed=0)
-    rrd = work / "episode.rrd"
-    visualize([ep.path], save=rrd)
+    ep, ep2 = record_sim(work / "data", episodes=2, seed=0)
+    rrd = work / "episodes.rrd"
+    visualize([ep.path, ep2.path], save=rrd)
     if run is None:
         run = work / "run"
         train([ep.path], run, TrainConfig(steps=20, batch_size=8, val_fraction=0.0))
     files = attention_report(run, ep.path, work / "report", AttentionConfig())
-    return rrd, files.html
+    return rrd, files.rrd, files.html
 
 
 def rerun_screenshot(rrd: Path, png: Path, *, size: str = "1600x1000") -> float:
@@ -102,14 +103,16 @@ def main() -> None:
     ensure_packages()
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="screens-") as tmp:
-        rrd, html = args.rrd, args.html
+        rrd, html, report_rrd = args.rrd, args.html, None
         if rrd is None or html is None:
-            made_rrd, made_html = make_artefacts(Path(tmp), args.run)
+            made_rrd, report_rrd, made_html = make_artefacts(Path(tmp), args.run)
             rrd, html = rrd or made_rrd, html or made_html
         shots = {
             "rerun_viewer.png": lambda p: rerun_screenshot(rrd, p),
             "report_chromium.png": lambda p: chromium_screenshot(html, p),
         }
+        if report_rrd is not None:
+            shots["rerun_attention.png"] = lambda p: rerun_screenshot(report_rrd, p)
         for name, shoot in shots.items():
             path = args.out / name
             seconds = shoot(path)
