@@ -1,0 +1,348 @@
+"""Does tactile sensing help? The tiny MiTaS preset trained on V, V+G and V+G+E, measured in sim.
+
+One command (about 35-45 min on a 2-core CPU)::
+
+    PYTHONPATH=. .venv/bin/python examples/evidence.py --out docs/evidence
+
+Steps, all on the simulated ``key_insertion`` task and deterministic for ``--seed``:
+
+1. record ``--train-episodes`` expert episodes for training and ``--heldout`` more (another
+   dataset seed) for the offline evaluation;
+2. train the tiny preset once per sensor set, same seed, same steps, same options
+   (:data:`mitas_data.pipeline.DEMO_TRAIN_OPTIONS`, i.e. the ``examples/train_tiny.toml`` recipe);
+3. held-out action MSE (normalised [-1, 1] and physical units) of each against predicting the
+   training statistics' mean action and against the vision-only model;
+4. ``--rollouts`` closed-loop rollouts per model on the same reset seeds (paired), success with a
+   95 % Wilson interval.
+
+Writes ``results.json`` (after every stage, so a partial run still reports), ``README.md`` (the
+tables) and ``loss_curves.png`` under ``--out``; episodes and runs go under ``--work``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DIMS = ("dx", "dy", "dz", "dyaw")
+SENSOR_SETS = ("V", "V+G", "V+G+E")
+TASK = "key_insertion"
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def mean_action_mse(run: Path, data: list[Path]) -> dict[str, dict[str, float]]:
+    """MSE of always predicting the run's training-statistics mean action, over the masked chunk
+    steps that :func:`mitas_data.evaluate.evaluate_offline` scores (normalised and m², rad²)."""
+    from mitas_data.dataset import WindowDataset
+    from mitas_data.functional import minmax_normalize, minmax_unnormalize
+    from mitas_data.runs import load_run
+
+    loaded = load_run(run)
+    ds = WindowDataset(data, sensors="V", config=loaded.window, stats=loaded.stats)
+    a = loaded.stats.action
+    mean_n = minmax_normalize(a.mean, a.min, a.max).astype(np.float64)
+    mean_p = minmax_unnormalize(mean_n, a.min, a.max).astype(np.float64)
+    sum_n, sum_p, count = np.zeros(4), np.zeros(4), 0.0
+    for b0 in range(0, len(ds), 256):
+        b = ds.batch(list(range(b0, min(len(ds), b0 + 256))), shared=False)
+        y = b["action"].numpy().astype(np.float64)
+        m = b["action_mask"].numpy()[..., None].astype(np.float64)
+        y_p = minmax_unnormalize(y, a.min, a.max).astype(np.float64)
+        sum_n += (((y - mean_n) ** 2) * m).sum(axis=(0, 1))
+        sum_p += (((y_p - mean_p) ** 2) * m).sum(axis=(0, 1))
+        count += float(m.sum())
+    c = max(count, 1.0)
+    return {
+        "mse_normalised": {d: float(v / c) for d, v in zip(DIMS, sum_n, strict=True)},
+        "mse_physical": {d: float(v / c) for d, v in zip(DIMS, sum_p, strict=True)},
+    }
+
+
+def loss_curve(run: Path) -> dict[str, list[float]]:
+    """Training loss (mean per block of steps) and validation losses from ``metrics.jsonl``."""
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    losses = np.array([r["loss"] for r in rows])
+    block = max(1, len(losses) // 20)
+    n = len(losses) // block * block
+    means = losses[:n].reshape(-1, block).mean(axis=1) if n else losses
+    val = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
+    sps = [r["samples_per_s"] for r in rows[1:]] or [0.0]
+    return {
+        "block_steps": [float(block * (i + 1)) for i in range(len(means))],
+        "train_loss": [float(v) for v in means],
+        "val_steps": [float(s) for s, _ in val],
+        "val_loss": [float(v) for _, v in val],
+        "median_samples_per_s": [float(np.median(sps))],
+    }
+
+
+def plot_curves(curves: dict[str, dict[str, list[float]]], path: Path) -> None:
+    """Loss curves of every model as a PNG drawn with OpenCV (no matplotlib here)."""
+    import cv2
+
+    w, h, pad = 720, 420, 50
+    img = np.full((h, w, 3), 255, np.uint8)
+    colours = {"V": (200, 80, 0), "V+G": (0, 150, 0), "V+G+E": (0, 0, 220)}
+    xs = [x for c in curves.values() for x in c["block_steps"] + c["val_steps"]]
+    ys = [y for c in curves.values() for y in c["train_loss"] + c["val_loss"]]
+    if not xs:
+        return
+    x_max, y_lo, y_hi = max(xs), min(ys), max(ys)
+    y_hi = y_hi if y_hi > y_lo else y_lo + 1
+
+    def pt(x: float, y: float) -> tuple[int, int]:
+        return (
+            int(pad + (w - 2 * pad) * x / x_max),
+            int(h - pad - (h - 2 * pad) * (y - y_lo) / (y_hi - y_lo)),
+        )
+
+    cv2.rectangle(img, (pad, pad), (w - pad, h - pad), (0, 0, 0), 1)
+    for frac in (0.0, 0.5, 1.0):
+        y = y_lo + frac * (y_hi - y_lo)
+        cv2.putText(img, f"{y:.3f}", (2, pt(0, y)[1] + 4), 0, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, f"step {int(x_max)}", (w - pad - 60, h - pad + 18), 0, 0.4, (0, 0, 0), 1)
+    cv2.putText(img, "flow-matching loss (solid: train, dots: val)", (pad, pad - 12), 0, 0.5, 0, 1)
+    for k, (name, c) in enumerate(curves.items()):
+        col = colours.get(name, (90, 90, 90))
+        line = [pt(x, y) for x, y in zip(c["block_steps"], c["train_loss"], strict=True)]
+        for a, b in itertools.pairwise(line):
+            cv2.line(img, a, b, col, 2, cv2.LINE_AA)
+        for x, y in zip(c["val_steps"], c["val_loss"], strict=True):
+            cv2.circle(img, pt(x, y), 4, col, -1, cv2.LINE_AA)
+        cv2.putText(img, name, (w - pad - 70, pad + 20 + 18 * k), 0, 0.5, col, 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), img)
+
+
+def _plain(o: Any) -> Any:
+    """JSON fallback for numpy scalars and paths."""
+    return o.item() if hasattr(o, "item") else str(o)
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4f}"
+
+
+def write_readme(res: dict[str, Any], path: Path) -> None:
+    """The tables of ``results.json`` as markdown, with the command that made them."""
+    p = res["params"]
+    lines = [
+        "# Evidence: does tactile sensing help the tiny MiTaS policy in the sim?",
+        "",
+        f"Task `{TASK}`, {p['train_episodes']} training episodes (of which "
+        f"{p['val_fraction']:.0%} are held out for the validation loss), {p['heldout']} held-out "
+        f"episodes for the offline metrics, tiny preset, {p['steps']} steps at batch "
+        f"{p['batch_size']} (lr {p['lr_policy']:g}/{p['lr_encoder']:g}), seed {p['seed']}, "
+        f"{p['rollouts']} closed-loop rollouts per model on the same reset seeds "
+        f"(n_act {p['n_act']}). Machine: {p['machine']}. Status: **{res['status']}**.",
+        "",
+        "Reproduce (one command, ~40 min on a 2-core CPU):",
+        "",
+        "```",
+        res["command"],
+        "```",
+        "",
+    ]
+    off = res.get("offline", {})
+    if off:
+        base = res.get("mean_baseline", {}).get("mse_normalised", {})
+        v_only = off.get("V", {}).get("mse_normalised", {})
+        lines += [
+            "## Held-out action MSE (normalised units, [-1, 1]; lower is better)",
+            "",
+            "| predictor | " + " | ".join(DIMS) + " | mean | vs mean action | vs V |",
+            "|---|" + "---|" * (len(DIMS) + 3),
+        ]
+        rows = ([("mean action (train stats)", base)] if base else []) + [
+            (f"tiny {k}", v["mse_normalised"]) for k, v in off.items()
+        ]
+        b_avg = float(np.mean(list(base.values()))) if base else float("nan")
+        v_avg = float(np.mean(list(v_only.values()))) if v_only else float("nan")
+        for name, m in rows:
+            avg = float(np.mean(list(m.values())))
+            lines.append(
+                f"| {name} | "
+                + " | ".join(_fmt(m[d]) for d in DIMS)
+                + f" | {_fmt(avg)} | {avg / b_avg:.2f}× | {avg / v_avg:.2f}× |"
+            )
+        lines.append("")
+    sim = res.get("closed_loop", {})
+    if sim:
+        lines += [
+            f"## Closed-loop success on `{TASK}` (95 % Wilson interval)",
+            "",
+            "| policy | successes | rate | 95 % CI |",
+            "|---|---|---|---|",
+        ]
+        exp = res.get("expert_success_heldout")
+        if exp:
+            lines.append(
+                f"| expert (privileged, held-out recordings) | {exp[0]}/{exp[1]} | "
+                f"{exp[0] / exp[1]:.0%} | |"
+            )
+        for k, v in sim.items():
+            lo, hi = v["ci95"]
+            lines.append(
+                f"| tiny {k} | {v['successes']}/{v['episodes']} | {v['success_rate']:.0%} | "
+                f"[{lo:.0%}, {hi:.0%}] |"
+            )
+        lines.append("")
+    curves = res.get("curves", {})
+    if curves:
+        lines += [
+            "## Training",
+            "",
+            "| model | first loss block | last loss block | val losses | samples/s | train s |",
+            "|---|---|---|---|---|---|",
+        ]
+        for k, c in curves.items():
+            vals = ", ".join(f"{v:.3f}" for v in c["val_loss"])
+            lines.append(
+                f"| {k} | {c['train_loss'][0]:.3f} | {c['train_loss'][-1]:.3f} | {vals} | "
+                f"{c['median_samples_per_s'][0]:.0f} | {res['timings'].get('train_' + k, 0):.0f} |"
+            )
+        lines += ["", "![loss curves](loss_curves.png)", ""]
+    if res.get("notes"):
+        lines += ["## Reading", "", *res["notes"], ""]
+    path.write_text("\n".join(lines))
+
+
+def _record(folder: Path, episodes: int, seed: int) -> list[int]:
+    """Record ``episodes`` expert episodes into ``folder`` (kept when a previous run of the same
+    seed made them); [successes, episodes]."""
+    from mitas_data.episode import EpisodeReader
+    from mitas_data.sim import record_sim
+
+    files = sorted(folder.glob("*.mcap"))
+    stamp = folder / "dataset_seed.txt"
+    if len(files) == episodes and stamp.exists() and stamp.read_text() == str(seed):
+        wins = 0
+        for f in files:
+            with EpisodeReader(f) as ep:
+                wins += bool(ep.success)
+        return [wins, episodes]
+    rec = record_sim(folder, task=TASK, episodes=episodes, seed=seed, overwrite=True)
+    stamp.write_text(str(seed))
+    return [sum(bool(r.success) for r in rec), len(rec)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("docs/evidence"))
+    ap.add_argument("--work", type=Path, default=Path("runs/evidence"))
+    ap.add_argument("--train-episodes", type=int, default=40)
+    ap.add_argument("--heldout", type=int, default=10)
+    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--rollouts", type=int, default=30)
+    ap.add_argument("--n-act", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sensors", default=",".join(SENSOR_SETS))
+    ap.add_argument(
+        "--threads", type=int, default=1, help="torch threads (1: fastest on a shared 2-core box)"
+    )
+    args = ap.parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from mitas_data.evaluate import evaluate_offline
+    from mitas_data.pipeline import DEMO_TRAIN_OPTIONS
+    from mitas_data.rollout import evaluate_sim
+    from mitas_data.train import TrainConfig, train
+
+    out, work = args.out, args.work
+    out.mkdir(parents=True, exist_ok=True)
+    options = {**DEMO_TRAIN_OPTIONS, "steps": args.steps, "seed": args.seed}
+    options.update(val_fraction=0.1, val_every=max(1, args.steps // 6))
+    options.update(checkpoint_every=args.steps)
+    res: dict[str, Any] = {
+        "status": "running",
+        "command": "PYTHONPATH=. .venv/bin/python examples/evidence.py " + " ".join(sys.argv[1:]),
+        "params": {
+            "task": TASK,
+            "train_episodes": args.train_episodes,
+            "heldout": args.heldout,
+            "steps": args.steps,
+            "rollouts": args.rollouts,
+            "n_act": args.n_act,
+            "seed": args.seed,
+            "threads": args.threads,
+            "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, "
+            f"{args.threads} torch thread(s)",
+            **{k: options[k] for k in ("batch_size", "lr_policy", "lr_encoder", "val_fraction")},
+        },
+        "timings": {},
+    }
+
+    def save() -> None:
+        (out / "results.json").write_text(json.dumps(res, indent=2, default=_plain))
+        write_readme(res, out / "README.md")
+
+    t0 = time.perf_counter()
+    train_dir, held_dir = work / "episodes" / "train", work / "episodes" / "heldout"
+    _log(f"recording {args.train_episodes} + {args.heldout} episodes")
+    res["expert_success_train"] = _record(train_dir, args.train_episodes, args.seed)
+    res["expert_success_heldout"] = _record(held_dir, args.heldout, args.seed + 100_003)
+    res["timings"]["record"] = time.perf_counter() - t0
+    save()
+    held_files = sorted(held_dir.glob("*.mcap"))
+    res["offline"], res["closed_loop"], res["curves"] = {}, {}, {}
+    for sensors in args.sensors.split(","):
+        run = work / f"run_{sensors.replace('+', '')}"
+        t = time.perf_counter()
+        _log(f"training {sensors} for {args.steps} steps")
+        cfg = TrainConfig.from_dict({**options, "sensors": sensors})
+        trained = train([train_dir], run, cfg, force=True)
+        res["timings"][f"train_{sensors}"] = time.perf_counter() - t
+        res["curves"][sensors] = loss_curve(run)
+        res.setdefault("parameters", {})[sensors] = trained.parameters
+        plot_curves(res["curves"], out / "loss_curves.png")
+        if "mean_baseline" not in res:
+            res["mean_baseline"] = mean_action_mse(run, held_files)
+        t = time.perf_counter()
+        _log(f"offline eval {sensors}: loss {trained.final_loss:.4f}")
+        off = evaluate_offline(run, held_files, seed=args.seed, out=run / "eval_offline.json")
+        res["offline"][sensors] = {
+            "windows": off.windows,
+            "mse_normalised": off.normalised,
+            "mse_physical": off.physical,
+        }
+        res["timings"][f"offline_{sensors}"] = time.perf_counter() - t
+        save()
+        t = time.perf_counter()
+        _log(f"rollouts {sensors}: offline mse {np.mean(list(off.normalised.values())):.4f}")
+        sim = evaluate_sim(
+            run,
+            task=TASK,
+            episodes=args.rollouts,
+            out=run / "eval_sim",
+            seed=args.seed + 7,
+            n_act=args.n_act,
+            overwrite=True,
+        )
+        js = sim.to_json()
+        js.pop("rollouts")
+        js["steps_mean"] = float(np.mean([r.steps for r in sim.rollouts]))
+        res["closed_loop"][sensors] = js
+        res["timings"][f"rollouts_{sensors}"] = time.perf_counter() - t
+        _log(f"{sensors}: {sim.successes}/{sim.episodes} successes")
+        save()
+    res["status"] = "complete"
+    res["timings"]["total"] = time.perf_counter() - t0
+    save()
+    _log(f"done in {res['timings']['total']:.0f} s; results in {out / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
