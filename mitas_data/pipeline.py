@@ -2,8 +2,9 @@
 
 Steps: record expert episodes in the simulated rig for each task → validate every file →
 summarise them → train a policy (the ``tiny`` preset unless told otherwise) → offline metrics on
-the held-out episodes → closed-loop rollouts in the simulated rig for each task. Every step writes
-under ``out``; :class:`DemoResult` says where.
+the held-out episodes → closed-loop rollouts in the simulated rig for each task → a Rerun
+recording of one episode per task → an attention report of the policy over a held-out episode.
+Every step writes under ``out``; :class:`DemoResult` says where.
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ class DemoResult:
     offline: Any = None  # mitas_data.evaluate.OfflineMetrics
     offline_path: Path | None = None
     closed_loop: dict[str, Any] = field(default_factory=dict)  # task -> SimEvaluation
+    recording: Path | None = None  # Rerun .rrd of the first episode of each task
+    attention: Any = None  # mitas_data.viz.report.ReportFiles
 
     @property
     def valid(self) -> bool:
@@ -163,8 +166,24 @@ def _train_and_evaluate(
             overwrite=True,
             progress=on_rollout,
         )
+    from .attention import attention_report
+    from .viz import visualize
+
+    firsts = [next(p for p in result.episodes if p.parent.name == t) for t in tasks]
+    recording = result.out / "episodes.rrd"
+    visualize(firsts, save=recording, spawn=False)
+    if progress:
+        progress("viz", 1, 1)
+    report = attention_report(
+        run,
+        held_out[0],
+        result.out / "attention",
+        progress=(lambda d, n: progress("attention report", d, n)) if progress else None,
+    )
     return replace(
         result,
+        recording=recording,
+        attention=report,
         run=run,
         train=trained,
         offline=offline,

@@ -102,6 +102,10 @@ def demo(
             f"(95 % interval {lo:.0%}–{hi:.0%}); rollouts in {ev.rollouts[0].path.parent}",
             highlight=False,
         )
+    if result.recording is not None:
+        console.print(f"Rerun recording: {result.recording} (open with `rerun {result.recording}`)")
+    if result.attention is not None:
+        console.print(f"attention report: {result.attention.html} (+ .png, .csv, .rrd)")
 
 
 def register(app: typer.Typer) -> None:
