@@ -17,7 +17,7 @@ Figures:
 - reader, JPEG stream: decoded frames/s, × real time, and vs ``cv2.imdecode`` of the same bytes.
 - a breakdown of where write and read time goes (per second of data), to locate a missed target.
 
-Run: ``PYTHONPATH=. .venv/bin/python bench/io.py [--duration S] [--repeat N] [--json]``.
+Run: ``PYTHONPATH=. .venv/bin/python bench/episode_io.py [--duration S] [--repeat N] [--json]``.
 The last lines are ``write_headroom: X``, ``read_vs_raw: R`` and ``jpeg_read_x_realtime: J``.
 """
 
@@ -336,7 +336,7 @@ def main() -> None:
                 else np.stack(data.images[stream])
             )
             if not np.array_equal(arr, want):
-                raise SystemExit(f"bench/io.py: {stream} did not read back bit-exact")
+                raise SystemExit(f"bench/episode_io.py: {stream} did not read back bit-exact")
             flat = root / f"{stream}.bin"
             arr.tofile(flat)
             dtype, nbytes = arr.dtype, arr.nbytes
