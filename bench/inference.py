@@ -95,7 +95,12 @@ def _pct(xs: list[float], q: float) -> float:
 
 
 def bench(
-    device: torch.device, runs: int, warmup: int, steps: int, only: str | None = None
+    device: torch.device,
+    runs: int,
+    warmup: int,
+    steps: int,
+    only: str | None = None,
+    on_row: Callable[[dict[str, object]], None] | None = None,
 ) -> list[dict[str, object]]:
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     obs = _obs(device)
@@ -132,8 +137,21 @@ def bench(
             "max_abs_diff": float((fast_out - ref_out).abs().max()),
         }
         rows.append(row)
+        if on_row is not None:
+            on_row(row)
         del policy
     return rows
+
+
+def _print_row(r: dict[str, object]) -> None:
+    print(
+        f"{r['device']:<4} {r['model']:<9} {r['sensors']:<6} "
+        f"{'yes' if r['cotrain'] else '-':<3} "
+        f"{r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {r['cpu_p50_ms']:>8.1f} "
+        f"{r['ref_p50_ms']:>8.1f} "
+        f"{r['ref_p95_ms']:>8.1f} {r['speedup']:>6.2f} {r['max_abs_diff']:>10.2e}",
+        flush=True,
+    )
 
 
 def main() -> int:
@@ -150,9 +168,22 @@ def main() -> int:
     devices = [torch.device("cpu")]
     if torch.cuda.is_available():
         devices.append(torch.device("cuda"))
+    if not args.json:
+        print(
+            f"batch 1, K = {args.steps}, torch threads {args.threads} of {os.cpu_count()} CPUs, "
+            f"{args.runs} runs; load average {load0:.2f} before"
+        )
+        hdr = (
+            f"{'dev':<4} {'model':<9} {'sensors':<6} {'co':<3} {'p50 ms':>8} {'p95 ms':>8} "
+            f"{'cpu p50':>8} {'ref p50':>8} {'ref p95':>8} {'x':>6} {'max|diff|':>10}"
+        )
+        print(hdr)
+        print("-" * len(hdr), flush=True)
     rows: list[dict[str, object]] = []
     for dev in devices:
-        rows += bench(dev, args.runs, args.warmup, args.steps, args.only)
+        rows += bench(
+            dev, args.runs, args.warmup, args.steps, args.only, None if args.json else _print_row
+        )
     load1 = os.getloadavg()[0]
     target = next(
         r
@@ -176,24 +207,6 @@ def main() -> int:
             )
         )
         return 0
-    print(
-        f"batch 1, K = {args.steps}, torch threads {args.threads} of {os.cpu_count()} CPUs, "
-        f"{args.runs} runs; load average {load0:.2f} before"
-    )
-    hdr = (
-        f"{'dev':<4} {'model':<9} {'sensors':<6} {'co':<3} {'p50 ms':>8} {'p95 ms':>8} "
-        f"{'cpu p50':>8} {'ref p50':>8} {'ref p95':>8} {'x':>6} {'max|diff|':>10}"
-    )
-    print(hdr)
-    print("-" * len(hdr))
-    for r in rows:
-        print(
-            f"{r['device']:<4} {r['model']:<9} {r['sensors']:<6} "
-            f"{'yes' if r['cotrain'] else '-':<3} "
-            f"{r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {r['cpu_p50_ms']:>8.1f} "
-            f"{r['ref_p50_ms']:>8.1f} "
-            f"{r['ref_p95_ms']:>8.1f} {r['speedup']:>6.2f} {r['max_abs_diff']:>10.2e}"
-        )
     print(f"load average after: {load1:.2f}")
     print(f"mitas_vge_cpu_p50_ms: {target['p50_ms']}")
     print(f"max_abs_diff: {max(float(r['max_abs_diff']) for r in rows):.2e}")  # type: ignore[arg-type]
