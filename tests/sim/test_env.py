@@ -153,3 +153,23 @@ def test_bad_actions_and_misuse_raise_sim_errors() -> None:
     r = env.step(np.array([0.05, 0.0, 0.0, 0.0]))  # inside the hard limit: clipped to sim limit
     moved = r.samples["ee_pose"][-1][1][:3] - env.reset(seed=0).samples["ee_pose"][0][1][:3]
     assert np.linalg.norm(moved) <= env.config.max_step_mm / 1000 + 1e-9
+
+
+def test_key_expert_backs_off_a_bound_blade_and_the_arm_yields_towards_the_keyway() -> None:
+    # seed 0: the expert's first aim is 2.1 deg off in yaw, so the blade binds short of the
+    # success depth; it must notice the stall, back off and retry, and while the blade is in the
+    # keyway the walls push the tip towards the keyway's centre (bounded lateral error)
+    env = make_env("key_insertion", seed=0)
+    env.reset(seed=0)
+    task = env.task
+    worst = 0.0
+    while True:
+        r = env.step(env.expert_action())
+        _, ey, ez, _ = task.errors(task.ee)  # type: ignore[attr-defined]
+        if task.mode != "free":  # type: ignore[attr-defined]
+            worst = max(worst, abs(ey), abs(ez))
+        if r.done:
+            break
+    assert r.success
+    assert task._attempt >= 1  # type: ignore[attr-defined]
+    assert worst < 1.0  # mm: clearance + chamfer + the arm's give

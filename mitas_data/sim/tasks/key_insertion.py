@@ -92,6 +92,7 @@ class KeyInsertion(Task):
         self._attempt = 0
         self._retreat_to = 0.0
         self._stall = 0
+        self._last_depth = 0.0
 
     # --- kinematics ----------------------------------------------------------------------------
     @staticmethod
@@ -159,9 +160,9 @@ class KeyInsertion(Task):
             self.max_depth = max(self.max_depth, new)
             if new <= 0.0 and d_cmd <= 0.0:
                 self.mode, self.depth = "free", 0.0
-        # the wall pushes back on the object: -fx, -fy at the tip; the arm yields by F / k_robot
+        # the wall's force on the object is (-fx, fy, fz) at the tip; the arm yields along it
         kr = g.robot_stiffness_n_per_mm
-        self.ee = (cmd[0] - fx / kr, cmd[1] - fy / kr, cmd[2] - fz / kr, cmd[3])
+        self.ee = (cmd[0] - fx / kr, cmd[1] + fy / kr, cmd[2] + fz / kr, cmd[3])
         tx, ty = self._tip_offset(self.ee[3], self.in_hand)
         load = self.apply_load(-fx, fy, self.ee[0] + tx, self.ee[1] + ty)
         if bind_torque:
@@ -228,7 +229,9 @@ class KeyInsertion(Task):
         if phase == "insert":
             goal = (self.ee[0] + 0.7, lateral, height, yaw_goal)
             a = self.ee_action(goal, gain=1.0, lim_mm=0.9, lim_rad=0.02)
-            progress = self.mode == "inserted" and self.depth > self.max_depth - 0.05
+            # progress: deeper than a step ago (a bound blade stops short of the success depth)
+            progress = self.mode == "inserted" and self.depth > self._last_depth + 0.05
+            self._last_depth = self.depth
             self._stall = 0 if (progress or self.mode == "free") else self._stall + 1
             if self.mode == "caught" or self._stall > 4:
                 self._expert_phase = "back_off"
