@@ -119,8 +119,13 @@ def write_bag(
                 img = np.full(shape, 127, np.uint8)
                 idx = rng.integers(0, img.size, 10)
                 img.flat[idx] = rng.choice([112, 142], 10).astype(np.uint8)
-            else:
-                img = rng.integers(0, 256, shape, dtype=np.uint8)
+            elif key == "gelsight":
+                img = rng.integers(0, 256, shape, dtype=np.uint8)  # lossless: noise is fine
+            else:  # a smooth gradient per frame, so JPEG keeps it close
+                yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]]
+                img = np.stack([2 * xx + i, 3 * yy, np.full_like(xx, 200 - 3 * i)], 2).astype(
+                    np.uint8
+                )
             enc = {"wrist": "rgb8", "gelsight": "bgr8", "evetac_frames": "mono8"}[key]
             step = shape[1] * (3 if img.ndim == 3 else 1)
             msg = T["sensor_msgs/msg/Image"](
