@@ -52,7 +52,9 @@ def _inspect(bags: list[Path], out: Path | None) -> None:
         topics, suggestion = inspect(bag)
         table = Table(title=str(bag), title_justify="left")
         for col in ("topic", "type", "count", "rate Hz", "stream"):
-            table.add_column(col, justify="right" if col in ("count", "rate Hz") else "left")
+            table.add_column(
+                col, justify="right" if col in ("count", "rate Hz") else "left", overflow="fold"
+            )
         streams = {t: s for s, t in suggestion.items()}
         for t in topics:
             table.add_row(
@@ -126,7 +128,8 @@ def convert(
             try:
                 done.append(convert_bag(bag, out / name, tmap, options=opts, on_message=step))
             except MitasError as err:
-                failed.append((bag, err.render() + (f" (hint: {err.hint})" if err.hint else "")))
+                why = err.render().removeprefix(f"{bag}: ").removeprefix(f"{bag}, ")
+                failed.append((bag, why + (f" (hint: {err.hint})" if err.hint else "")))
             progress.remove_task(task)
             progress.advance(files)
     for r in done:
