@@ -15,7 +15,7 @@ on this machine, in the same run:
 The ``headroom`` column is loader windows/s over training samples/s: above 1, the loader keeps
 up with that model. Wall-clock times; on a shared machine repeat and compare ratios, not absolutes.
 
-Run: ``PYTHONPATH=. .venv/bin/python bench/train.py [--batch 64] [--paper-batch 16] [--json]``
+Run: ``PYTHONPATH=. .venv/bin/python bench/train.py [--paper-batch 4] [--threads 1] [--json]``
 """
 
 from __future__ import annotations
@@ -106,8 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=3, help="sim episodes to record")
     ap.add_argument("--batch", type=int, default=64, help="batch of the tiny preset and loader")
-    ap.add_argument("--paper-batch", type=int, default=16, help="paper preset batch on CPU")
-    ap.add_argument("--steps", type=int, default=5, help="timed optimiser steps per model")
+    ap.add_argument("--paper-batch", type=int, default=4, help="paper preset batch on CPU")
+    ap.add_argument("--steps", type=int, default=5, help="timed optimiser steps, tiny preset")
+    ap.add_argument("--paper-steps", type=int, default=2, help="timed steps, paper on CPU")
     ap.add_argument("--loader-batches", type=int, default=12)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead")
@@ -140,8 +141,10 @@ def main(argv: list[str] | None = None) -> int:
         devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
         for dev in devices:
             for preset in ("tiny", "paper"):
-                b = args.batch if preset == "tiny" or dev == "cuda" else args.paper_batch
-                rows.append(train_rate(ds, preset=preset, batch=b, steps=args.steps, device=dev))
+                small = preset == "tiny" or dev == "cuda"
+                b = args.batch if small else args.paper_batch
+                n = args.steps if small else args.paper_steps
+                rows.append(train_rate(ds, preset=preset, batch=b, steps=n, device=dev))
     loaders = [r for r in rows if "windows_per_s" in r]
     best_loader = max(r["windows_per_s"] for r in loaders)
     for r in rows:

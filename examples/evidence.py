@@ -69,6 +69,33 @@ def mean_action_mse(run: Path, data: list[Path]) -> dict[str, dict[str, float]]:
     }
 
 
+def zero_noise_mse(run: Path, data: list[Path], *, steps: int = 10) -> dict[str, float]:
+    """Normalised action MSE when the flow is integrated from x0 = 0 instead of N(0, I) noise:
+    a deterministic decode near the centre of the learned distribution, which separates what the
+    model knows from the variance a single random sample adds (the MSE of one sample of a perfect
+    model is the mean baseline's *plus* the conditional variance)."""
+    import torch
+
+    from mitas_data.dataset import WindowDataset
+    from mitas_data.runs import load_run
+    from mitas_data.train import to_model_batch
+
+    loaded = load_run(run)
+    ds = WindowDataset(data, sensors=loaded.sensors, config=loaded.window, stats=loaded.stats)
+    cfg = loaded.policy.config
+    total, count = np.zeros(4), 0.0
+    for b0 in range(0, len(ds), 64):
+        b = ds.batch(list(range(b0, min(len(ds), b0 + 64))), shared=False)
+        obs = to_model_batch(b, torch.device("cpu"))
+        x0 = torch.zeros(len(b["action"]), cfg.horizon, cfg.action_dim)
+        pred = loaded.policy.sample(obs, steps=steps, noise=x0).numpy().astype(np.float64)
+        y = b["action"].numpy().astype(np.float64)
+        m = b["action_mask"].numpy()[..., None].astype(np.float64)
+        total += (((pred - y) ** 2) * m).sum(axis=(0, 1))
+        count += float(m.sum())
+    return {d: float(v / max(count, 1.0)) for d, v in zip(DIMS, total, strict=True)}
+
+
 def loss_curve(run: Path) -> dict[str, list[float]]:
     """Training loss (mean per block of steps) and validation losses from ``metrics.jsonl``."""
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
@@ -166,14 +193,22 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
         rows = ([("mean action (train stats)", base)] if base else []) + [
             (f"tiny {k}", v["mse_normalised"]) for k, v in off.items()
         ]
+        rows += [
+            (f"tiny {k}, decoded from x0 = 0", v["mse_normalised_zero_noise"])
+            for k, v in off.items()
+            if "mse_normalised_zero_noise" in v
+        ]
         b_avg = float(np.mean(list(base.values()))) if base else float("nan")
         v_avg = float(np.mean(list(v_only.values()))) if v_only else float("nan")
+        v_zero = off.get("V", {}).get("mse_normalised_zero_noise", {})
+        z_avg = float(np.mean(list(v_zero.values()))) if v_zero else float("nan")
         for name, m in rows:
+            ref = z_avg if name.endswith("x0 = 0") else v_avg
             avg = float(np.mean(list(m.values())))
             lines.append(
                 f"| {name} | "
                 + " | ".join(_fmt(m[d]) for d in DIMS)
-                + f" | {_fmt(avg)} | {avg / b_avg:.2f}× | {avg / v_avg:.2f}× |"
+                + f" | {_fmt(avg)} | {avg / b_avg:.2f}× | {avg / ref:.2f}× |"
             )
         lines.append("")
     sim = res.get("closed_loop", {})
@@ -236,6 +271,53 @@ def _record(folder: Path, episodes: int, seed: int) -> list[int]:
     return [sum(bool(r.success) for r in rec), len(rec)]
 
 
+def _trained(run: Path, cfg: Any) -> bool:
+    """Whether ``run`` holds a finished run of exactly ``cfg``."""
+    from mitas_data.checkpoint import latest_checkpoint
+
+    cfg_path = run / "config.json"
+    if not cfg_path.exists() or json.loads(cfg_path.read_text()) != cfg.to_dict():
+        return False
+    metrics = run / "metrics.jsonl"
+    if latest_checkpoint(run) is None or not metrics.exists():
+        return False
+    last = metrics.read_text().strip().splitlines()[-1]
+    return bool(json.loads(last)["step"] == cfg.steps)
+
+
+def reading(res: dict[str, Any]) -> list[str]:
+    """Plain statements of what the numbers show (no interpretation beyond the intervals)."""
+    notes = []
+    base = res.get("mean_baseline", {}).get("mse_normalised")
+    off = res.get("offline", {})
+    if base and off:
+        b = float(np.mean(list(base.values())))
+        for k, v in off.items():
+            sampled = float(np.mean(list(v["mse_normalised"].values())))
+            zero = float(np.mean(list(v.get("mse_normalised_zero_noise", {"-": np.nan}).values())))
+            notes.append(
+                f"- {k}: held-out MSE {sampled:.4f} with a random flow sample "
+                f"({sampled / b:.2f}× the mean-action predictor's {b:.4f}), "
+                f"{zero:.4f} decoding from x0 = 0 ({zero / b:.2f}×)."
+            )
+    sim = res.get("closed_loop", {})
+    if len(sim) > 1 and "V" in sim:
+        lo_v, hi_v = sim["V"]["ci95"]
+        for k, v in sim.items():
+            if k == "V":
+                continue
+            lo, hi = v["ci95"]
+            overlap = not (lo > hi_v or hi < lo_v)
+            verdict = "overlap (no significant difference at this N)" if overlap else "differ"
+            notes.append(
+                f"- closed loop {k} {v['successes']}/{v['episodes']} vs V "
+                f"{sim['V']['successes']}/{sim['V']['episodes']}: the 95 % intervals "
+                + verdict
+                + "."
+            )
+    return notes
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("docs/evidence"))
@@ -248,6 +330,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sensors", default=",".join(SENSOR_SETS))
     ap.add_argument(
+        "--reuse", action="store_true", help="keep finished runs and rollouts of the same options"
+    )
+    ap.add_argument(
         "--threads", type=int, default=1, help="torch threads (1: fastest on a shared 2-core box)"
     )
     args = ap.parse_args(argv)
@@ -258,10 +343,14 @@ def main(argv: list[str] | None = None) -> int:
     from mitas_data.evaluate import evaluate_offline
     from mitas_data.pipeline import DEMO_TRAIN_OPTIONS
     from mitas_data.rollout import evaluate_sim
+    from mitas_data.runs import load_run
     from mitas_data.train import TrainConfig, train
 
     out, work = args.out, args.work
     out.mkdir(parents=True, exist_ok=True)
+    previous: dict[str, float] = {}
+    if args.reuse and (out / "results.json").exists():
+        previous = json.loads((out / "results.json").read_text()).get("timings", {})
     options = {**DEMO_TRAIN_OPTIONS, "steps": args.steps, "seed": args.seed}
     options.update(val_fraction=0.1, val_every=max(1, args.steps // 6))
     options.update(checkpoint_every=args.steps)
@@ -294,48 +383,69 @@ def main(argv: list[str] | None = None) -> int:
     res["expert_success_train"] = _record(train_dir, args.train_episodes, args.seed)
     res["expert_success_heldout"] = _record(held_dir, args.heldout, args.seed + 100_003)
     res["timings"]["record"] = time.perf_counter() - t0
+    if args.reuse and "record" in previous:
+        res["timings"]["record"] = previous["record"]
     save()
     held_files = sorted(held_dir.glob("*.mcap"))
     res["offline"], res["closed_loop"], res["curves"] = {}, {}, {}
     for sensors in args.sensors.split(","):
         run = work / f"run_{sensors.replace('+', '')}"
-        t = time.perf_counter()
-        _log(f"training {sensors} for {args.steps} steps")
         cfg = TrainConfig.from_dict({**options, "sensors": sensors})
-        trained = train([train_dir], run, cfg, force=True)
-        res["timings"][f"train_{sensors}"] = time.perf_counter() - t
+        t = time.perf_counter()
+        if args.reuse and _trained(run, cfg):
+            _log(f"reusing the trained {sensors} run {run}")
+            res["timings"][f"train_{sensors}"] = previous.get(f"train_{sensors}", float("nan"))
+        else:
+            _log(f"training {sensors} for {args.steps} steps")
+            train([train_dir], run, cfg, force=True)
+            res["timings"][f"train_{sensors}"] = time.perf_counter() - t
         res["curves"][sensors] = loss_curve(run)
-        res.setdefault("parameters", {})[sensors] = trained.parameters
+        res.setdefault("parameters", {})[sensors] = load_run(run).policy.count_parameters()
         plot_curves(res["curves"], out / "loss_curves.png")
         if "mean_baseline" not in res:
             res["mean_baseline"] = mean_action_mse(run, held_files)
         t = time.perf_counter()
-        _log(f"offline eval {sensors}: loss {trained.final_loss:.4f}")
+        _log(f"offline eval {sensors}")
         off = evaluate_offline(run, held_files, seed=args.seed, out=run / "eval_offline.json")
         res["offline"][sensors] = {
             "windows": off.windows,
             "mse_normalised": off.normalised,
             "mse_physical": off.physical,
+            "mse_normalised_zero_noise": zero_noise_mse(run, held_files),
         }
         res["timings"][f"offline_{sensors}"] = time.perf_counter() - t
         save()
         t = time.perf_counter()
         _log(f"rollouts {sensors}: offline mse {np.mean(list(off.normalised.values())):.4f}")
-        sim = evaluate_sim(
-            run,
-            task=TASK,
-            episodes=args.rollouts,
-            out=run / "eval_sim",
-            seed=args.seed + 7,
-            n_act=args.n_act,
-            overwrite=True,
-        )
-        js = sim.to_json()
+        stamp = {"episodes": args.rollouts, "seed": args.seed + 7, "n_act": args.n_act}
+        summary, stamp_path = run / "eval_sim" / "eval_sim.json", run / "eval_sim" / "stamp.json"
+        if (
+            args.reuse
+            and summary.exists()
+            and stamp_path.exists()
+            and (json.loads(stamp_path.read_text()) == stamp)
+        ):
+            _log(f"reusing the rollouts of {sensors}")
+            js = json.loads(summary.read_text())
+            res["timings"][f"rollouts_{sensors}"] = previous.get(f"rollouts_{sensors}", 0.0)
+        else:
+            evaluate_sim(
+                run,
+                task=TASK,
+                episodes=args.rollouts,
+                out=run / "eval_sim",
+                seed=args.seed + 7,
+                n_act=args.n_act,
+                overwrite=True,
+            )
+            stamp_path.write_text(json.dumps(stamp))
+            js = json.loads(summary.read_text())
+            res["timings"][f"rollouts_{sensors}"] = time.perf_counter() - t
+        js["steps_mean"] = float(np.mean([r["steps"] for r in js["rollouts"]]))
         js.pop("rollouts")
-        js["steps_mean"] = float(np.mean([r.steps for r in sim.rollouts]))
         res["closed_loop"][sensors] = js
-        res["timings"][f"rollouts_{sensors}"] = time.perf_counter() - t
-        _log(f"{sensors}: {sim.successes}/{sim.episodes} successes")
+        _log(f"{sensors}: {js['successes']}/{js['episodes']} successes")
+        res["notes"] = reading(res)
         save()
     res["status"] = "complete"
     res["timings"]["total"] = time.perf_counter() - t0
