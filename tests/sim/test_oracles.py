@@ -37,10 +37,12 @@ def test_expert_succeeds_on_95_percent(task: str) -> None:
     assert _success_rate(task, range(30), know_in_hand=True) >= 0.95
 
 
-#: Measured (40 resets, seeds 100-139): key_insertion 7.5 %, wiping 7.5 % (an uncorrected offset
-#: along the finger leaves too little force or slips the grasp; an uncorrected tilt crushes one
-#: edge of the felt, so the wiping share of the force drops and, on the stroke whose friction
-#: adds to the edge's torque, the grasp slips: either sign fails).
+#: Measured: the expert 40/40 on seeds 0-39 for both tasks; blind, seeds 100-139: key_insertion
+#: 3/40, wiping 3/40 (2/20 each on the 20 seeds below). Key: an uncorrected offset or yaw misses
+#: the keyway or binds. Wiping: an uncorrected offset along the finger leaves too little force
+#: or slips the grasp; an uncorrected tilt crushes one edge of the felt, so the wiping share of
+#: the force drops and, on the stroke whose friction adds to the edge's torque, the grasp slips:
+#: either sign fails.
 BLIND_MAX = 0.3
 
 
