@@ -4,7 +4,8 @@ For each of the paper's nine variants it times ``policy.sample`` on one observat
 K = 10 Euler steps of the DiT head) on the CPU with ``--threads`` torch threads (default 2), and on
 the GPU when one is present. Two paths run in the same process: the fast path (conditioning
 keys/values and the time modulations computed once per observation) and the plain reference path
-(everything recomputed at every step). Co-trained variants are timed in their deployed form
+(everything recomputed at every step); their calls alternate, so both meet the same machine
+load. Co-trained variants are timed in their deployed form
 (no Evetac branch). The zero-initialised adaLN/output layers get random non-zero weights first, so
 the comparison of the two paths is not trivially 0 == 0; outputs must agree within 1e-5.
 
@@ -73,20 +74,23 @@ def _policy(model: str, sensors: str, cotrain: bool, device: torch.device) -> Mi
 
 
 def _times(
-    fn: Callable[[], object], runs: int, warmup: int, sync: Callable[[], None]
-) -> tuple[list[float], list[float]]:
-    """Sorted wall-clock and process-CPU milliseconds of ``runs`` calls."""
+    fns: list[Callable[[], object]], runs: int, warmup: int, sync: Callable[[], None]
+) -> list[tuple[list[float], list[float]]]:
+    """Per function, sorted wall-clock and process-CPU milliseconds of ``runs`` calls; the
+    functions' calls are interleaved so that they all meet the same machine load."""
     for _ in range(warmup):
-        fn()
+        for fn in fns:
+            fn()
     sync()
-    wall, cpu = [], []
+    out: list[tuple[list[float], list[float]]] = [([], []) for _ in fns]
     for _ in range(runs):
-        t0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        sync()
-        wall.append((time.perf_counter() - t0) * 1e3)
-        cpu.append((time.process_time() - c0) * 1e3)
-    return sorted(wall), sorted(cpu)
+        for fn, (wall, cpu) in zip(fns, out, strict=True):
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            sync()
+            wall.append((time.perf_counter() - t0) * 1e3)
+            cpu.append((time.process_time() - c0) * 1e3)
+    return [(sorted(w), sorted(c)) for w, c in out]
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -121,8 +125,7 @@ def bench(
         def run_ref(p: MitasPolicy = policy) -> object:
             return p.sample(obs, steps=steps, noise=noise, cached=False)
 
-        fast, fast_cpu = _times(run_fast, runs, warmup, sync)
-        ref, _ = _times(run_ref, runs, warmup, sync)
+        (fast, fast_cpu), (ref, _) = _times([run_fast, run_ref], runs, warmup, sync)
         row: dict[str, object] = {
             "device": device.type,
             "model": model,
