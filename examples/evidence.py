@@ -125,21 +125,24 @@ def plot_curves(curves: dict[str, dict[str, list[float]]], path: Path) -> None:
     ys = [y for c in curves.values() for y in c["train_loss"] + c["val_loss"]]
     if not xs:
         return
-    x_max, y_lo, y_hi = max(xs), min(ys), max(ys)
+    x_max = max(xs)
+    y_lo, y_hi = float(np.log10(max(min(ys), 1e-6))), float(np.log10(max(max(ys), 1e-6)))
     y_hi = y_hi if y_hi > y_lo else y_lo + 1
 
-    def pt(x: float, y: float) -> tuple[int, int]:
+    def pt(x: float, y: float) -> tuple[int, int]:  # y: a loss, drawn on a log axis
+        ly = float(np.log10(max(y, 1e-6)))
         return (
             int(pad + (w - 2 * pad) * x / x_max),
-            int(h - pad - (h - 2 * pad) * (y - y_lo) / (y_hi - y_lo)),
+            int(h - pad - (h - 2 * pad) * (ly - y_lo) / (y_hi - y_lo)),
         )
 
     cv2.rectangle(img, (pad, pad), (w - pad, h - pad), (0, 0, 0), 1)
     for frac in (0.0, 0.5, 1.0):
-        y = y_lo + frac * (y_hi - y_lo)
+        y = float(10 ** (y_lo + frac * (y_hi - y_lo)))
         cv2.putText(img, f"{y:.3f}", (2, pt(0, y)[1] + 4), 0, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, f"step {int(x_max)}", (w - pad - 60, h - pad + 18), 0, 0.4, (0, 0, 0), 1)
-    cv2.putText(img, "flow-matching loss (solid: train, dots: val)", (pad, pad - 12), 0, 0.5, 0, 1)
+    title = "flow-matching loss, log scale (solid: train, dots: val)"
+    cv2.putText(img, title, (pad, pad - 12), 0, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     for k, (name, c) in enumerate(curves.items()):
         col = colours.get(name, (90, 90, 90))
         line = [pt(x, y) for x, y in zip(c["block_steps"], c["train_loss"], strict=True)]
@@ -216,20 +219,25 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
         lines += [
             f"## Closed-loop success on `{TASK}` (95 % Wilson interval)",
             "",
-            "| policy | successes | rate | 95 % CI |",
-            "|---|---|---|---|",
+            "| policy | successes | rate | 95 % CI | entered | max depth mm | abs yaw err ° "
+            "| rim catches | steps |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         exp = res.get("expert_success_heldout")
         if exp:
             lines.append(
                 f"| expert (privileged, held-out recordings) | {exp[0]}/{exp[1]} | "
-                f"{exp[0] / exp[1]:.0%} | |"
+                f"{exp[0] / exp[1]:.0%} | | | | | | |"
             )
         for k, v in sim.items():
             lo, hi = v["ci95"]
             lines.append(
                 f"| tiny {k} | {v['successes']}/{v['episodes']} | {v['success_rate']:.0%} | "
-                f"[{lo:.0%}, {hi:.0%}] |"
+                f"[{lo:.0%}, {hi:.0%}] | {v.get('entered_fraction', float('nan')):.0%} | "
+                f"{v.get('max_depth_mm_mean', float('nan')):.2f} | "
+                f"{v.get('abs_yaw_error_deg_mean', float('nan')):.1f} | "
+                f"{v.get('rim_catches_mean', float('nan')):.1f} | "
+                f"{v.get('steps_mean', float('nan')):.0f} |"
             )
         lines.append("")
     curves = res.get("curves", {})
@@ -269,6 +277,22 @@ def _record(folder: Path, episodes: int, seed: int) -> list[int]:
     rec = record_sim(folder, task=TASK, episodes=episodes, seed=seed, overwrite=True)
     stamp.write_text(str(seed))
     return [sum(bool(r.success) for r in rec), len(rec)]
+
+
+def rollout_summary(rollouts: list[dict[str, Any]]) -> dict[str, float]:
+    """How the rollouts ended, beyond success: means over rollouts of the task's metrics."""
+
+    def mean(key: str, f: Any = float) -> float:
+        vals = [f(r[key]) for r in rollouts if key in r]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    return {
+        "steps_mean": mean("steps"),
+        "max_depth_mm_mean": mean("max_depth_mm"),
+        "entered_fraction": mean("max_depth_mm", lambda v: float(v) > 0),
+        "abs_yaw_error_deg_mean": mean("yaw_error_deg", lambda v: abs(float(v))),
+        "rim_catches_mean": mean("rim_catches"),
+    }
 
 
 def _trained(run: Path, cfg: Any) -> bool:
@@ -441,8 +465,7 @@ def main(argv: list[str] | None = None) -> int:
             stamp_path.write_text(json.dumps(stamp))
             js = json.loads(summary.read_text())
             res["timings"][f"rollouts_{sensors}"] = time.perf_counter() - t
-        js["steps_mean"] = float(np.mean([r["steps"] for r in js["rollouts"]]))
-        js.pop("rollouts")
+        js.update(rollout_summary(js.pop("rollouts")))
         res["closed_loop"][sensors] = js
         _log(f"{sensors}: {js['successes']}/{js['episodes']} successes")
         res["notes"] = reading(res)
