@@ -15,6 +15,7 @@ from mitas_data.errors import MitasError
 from ._console import err_console
 from .commands import (
     attention_report,
+    convert,
     demo,
     evaluate,
     info,
@@ -37,6 +38,7 @@ app = typer.Typer(
 for module in (
     demo,
     record,
+    convert,
     info,
     validate,
     recover,

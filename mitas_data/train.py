@@ -140,6 +140,7 @@ def tiny_model(model: str, *, sensors: str, cotrain: bool) -> ModelConfig:
         time_dim=small.time_dim,
         time_hidden=small.time_hidden,
         stem_widths=small.stem_widths,
+        norm_groups=small.norm_groups,
         fusion_depth=small.fusion_depth,
         sparsh_uni_depth=2,
         sparsh_fusion_depth=1,
