@@ -59,6 +59,25 @@ class DotPattern:
         ex *= -self._density
         return ey, ex
 
+    def factor_bounds(
+        self, disp: np.ndarray, dots: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ranges over the renders of :meth:`factors`, (ey_lo, ey_hi, ex_lo, ex_hi) each (n, P),
+        from the displacements' range alone (a Gaussian is largest at the offset nearest its
+        centre), widened by 1e-5 so that they hold whatever the rounding of ``exp``."""
+        d_lo, d_hi = disp.min(axis=0), disp.max(axis=0)  # (n, 2)
+        out = []
+        for axis, offs in ((1, self._ay[dots]), (0, self._ax[dots])):
+            lo, hi = d_lo[:, axis : axis + 1], d_hi[:, axis : axis + 1]
+            near = np.where(offs < lo, lo - offs, np.where(offs > hi, offs - hi, 0.0))
+            far = np.maximum(np.abs(offs - lo), np.abs(offs - hi))
+            g_hi = np.exp(-(near**2) * self._inv2s2) * np.float32(1 + 1e-5)
+            g_lo = np.exp(-(far**2) * self._inv2s2) * np.float32(1 - 1e-5)
+            out.append((g_lo, g_hi))
+        (gy_lo, gy_hi), (gx_lo, gx_hi) = out
+        dens = -self._density
+        return gy_lo, gy_hi, gx_hi * dens, gx_lo * dens
+
     def log_patches(self, disp: np.ndarray, dots: np.ndarray) -> np.ndarray:
         """Log-intensity change against the background, (S, n, P*P), of dot patches ``dots`` (n,)
         displaced by ``disp`` (S, n, 2) px."""
@@ -124,7 +143,13 @@ class EventCamera:
         return self._crossings(t, logs[:, hot], pix[hot], prev)
 
     def process_patches(
-        self, t: np.ndarray, ey: np.ndarray, ex: np.ndarray, pix: np.ndarray
+        self,
+        t: np.ndarray,
+        ey: np.ndarray,
+        ex: np.ndarray,
+        pix: np.ndarray,
+        *,
+        bounds: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`process` of dot patches given as separable factors (see
         :meth:`DotPattern.factors`): ``ey``, ``ex`` (S, n, P), ``pix`` (n, P*P) distinct pixels.
@@ -132,14 +157,18 @@ class EventCamera:
         Same events as ``process`` on the full renders, without forming them: the product's
         range over the renders is bounded per pixel by the factors' ranges (rounding is
         monotone, so the bound holds in float32 too), and only pixels whose bound reaches a
-        threshold are rendered exactly, at every tick.
+        threshold are rendered exactly, at every tick. ``bounds`` = (ey_lo, ey_hi, ex_lo,
+        ex_hi), each (n, P), may give (looser) factor ranges known beforehand, e.g. from
+        :meth:`DotPattern.factor_bounds`.
         """
         p = ey.shape[2]
         pix = pix.ravel()
         ref = self.ref[pix]
         thr = self.threshold[pix]
-        ey_hi, ey_lo = ey.max(axis=0), ey.min(axis=0)  # (n, P) rows
-        ex_hi, ex_lo = ex.max(axis=0), ex.min(axis=0)  # columns, <= 0
+        if bounds is None:
+            ey_lo, ey_hi, ex_lo, ex_hi = ey.min(0), ey.max(0), ex.min(0), ex.max(0)
+        else:
+            ey_lo, ey_hi, ex_lo, ex_hi = bounds
         low = (ey_hi[:, :, None] * ex_lo[:, None, :]).ravel()  # <= every render of the pixel
         high = (ey_lo[:, :, None] * ex_hi[:, None, :]).ravel()  # >= every render
         cand = np.flatnonzero((high - ref >= thr) | (low - ref <= -thr))
@@ -174,8 +203,9 @@ class EventCamera:
             np.minimum(q[k + 1], hi[k], out=q[k + 1])
         self.ref[pix] = ref + q[-1].astype(np.float64) * thr
         step = q[1:] - q[:-1]  # crossings per render (whole thresholds, signed)
-        # pixel-major order, so the events come out sorted per pixel
-        aa, kk = np.divmod(np.flatnonzero(np.ascontiguousarray(step.T)), s_len)
+        kk, aa = np.divmod(np.flatnonzero(step), step.shape[1])
+        order = np.argsort(aa, kind="stable")  # pixel-major, so events come out sorted per pixel
+        kk, aa = kk[order], aa[order]
         if kk.size == 0:
             e = np.empty(0, np.int64)
             return e, e.copy(), np.empty(0, np.uint8)

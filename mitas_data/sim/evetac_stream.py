@@ -98,8 +98,11 @@ class EvetacStream:
         dots = np.flatnonzero(moved)
         parts_t, parts_i, parts_p = [], [], []
         if dots.size:
-            ey, ex = pat.factors(disp[:, dots], dots)
-            et, ei, ep = self.camera.process_patches(t, ey, ex, pat.pix[dots])
+            d = disp[:, dots]
+            ey, ex = pat.factors(d, dots)
+            et, ei, ep = self.camera.process_patches(
+                t, ey, ex, pat.pix[dots], bounds=pat.factor_bounds(d, dots)
+            )
             parts_t.append(et)
             parts_i.append(ei)
             parts_p.append(ep)

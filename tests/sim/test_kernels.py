@@ -100,3 +100,31 @@ def test_gelsight_imprint_from_ray_cast_height_map() -> None:
     ref = r.reference()
     assert img.shape == ref.shape == (cfg.height, cfg.width, 3) and img.dtype == np.uint8
     assert np.abs(img.astype(int) - ref).mean() > 3 * cfg.noise_sigma
+
+
+def test_patch_renders_give_the_same_events_as_full_renders() -> None:
+    """The bounded patch path renders only pixels that can fire: same events, bit for bit."""
+    cfg = EvetacConfig()
+    pat = DotPattern(cfg)
+    rng = np.random.default_rng(3)
+    rest = pat.log_image(np.zeros((pat.n_dots, 2), np.float32))
+    full, patches = EventCamera(cfg, rest), EventCamera(cfg, rest)
+    dots = np.arange(0, pat.n_dots, 2)  # a subset of the dots moves
+    t = np.arange(1, 34, dtype=np.int64) * MS
+    drift = np.zeros((len(dots), 2), np.float32)
+    n_events = 0
+    for step in range(4):
+        ring = 0.4 * np.sin(np.arange(len(t)) * 2.1 + step)[:, None, None]  # vibration, px
+        drift += rng.normal(0.0, 0.8, drift.shape).astype(np.float32)
+        disp = (drift[None] + ring * rng.normal(1.0, 0.3, (1, len(dots), 2))).astype(np.float32)
+        logs = pat.log_patches(disp, dots).reshape(len(t), -1)
+        a = full.process(t, logs, pat.pix[dots].ravel())
+        ey, ex = pat.factors(disp, dots)
+        b = patches.process_patches(t, ey, ex, pat.pix[dots], bounds=pat.factor_bounds(disp, dots))
+        for x, y in zip(a, b, strict=True):
+            assert np.array_equal(x, y)
+        for name in ("ref", "level", "last_t"):
+            assert np.array_equal(getattr(full, name), getattr(patches, name)), name
+        n_events += len(a[0])
+        t = t + len(t) * MS
+    assert n_events > 100  # the comparison saw real activity
