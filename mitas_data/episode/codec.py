@@ -128,6 +128,8 @@ def encode_events(t_ns: int, events: np.ndarray, *, frame_id: str) -> bytes:
     packed["y"] = events["y"]
     packed["t"] = (events["t"] - event_base(t_ns)) // 1000
     packed["p"] = events["p"]
+    if frame_id == "evetac":  # the constant layout, without building a protobuf object
+        return _serialize_event_packet(t_ns, packed.tobytes())
     msg = PointCloud(
         frame_id=frame_id, point_stride=PACKED_EVENT_DTYPE.itemsize, data=packed.tobytes()
     )
@@ -137,6 +139,28 @@ def encode_events(t_ns: int, events: np.ndarray, *, frame_id: str) -> bytes:
     for name, offset, numeric in _EVENT_FIELDS:
         msg.fields.add(name=name, offset=offset, type=numeric)
     return bytes(msg.SerializeToString())
+
+
+def _varint_bytes(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        low = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(low | 0x80)
+        else:
+            out.append(low)
+            return bytes(out)
+
+
+def _serialize_event_packet(t_ns: int, blob: bytes) -> bytes:
+    """Exactly what protobuf serialises for a mitas event packet (tested against it)."""
+    seconds, nanos = divmod(int(t_ns), 1_000_000_000)
+    ts = (b"\x08" + _varint_bytes(seconds) if seconds else b"") + (
+        b"\x10" + _varint_bytes(nanos) if nanos else b""
+    )
+    head = b"\x0a" + _varint_bytes(len(ts)) + ts + _event_middle()
+    return head + b"\x32" + _varint_bytes(len(blob)) + blob if blob else head
 
 
 def decode_events(data: bytes) -> tuple[int, np.ndarray]:
@@ -306,7 +330,13 @@ def _event_middle() -> bytes:
     """What the writer puts between an event packet's timestamp and its data (constant)."""
     global _EVENT_MIDDLE
     if _EVENT_MIDDLE is None:
-        empty = encode_events(0, np.zeros(0, EVENT_DTYPE), frame_id="evetac")
+        msg = PointCloud(frame_id="evetac", point_stride=PACKED_EVENT_DTYPE.itemsize)
+        msg.timestamp.SetInParent()
+        msg.pose.position.SetInParent()
+        msg.pose.orientation.w = 1.0
+        for name, offset, numeric in _EVENT_FIELDS:
+            msg.fields.add(name=name, offset=offset, type=numeric)
+        empty = bytes(msg.SerializeToString())
         if empty[:2] != b"\x0a\x00":
             raise DataError("unexpected PointCloud serialisation")
         _EVENT_MIDDLE = empty[2:]

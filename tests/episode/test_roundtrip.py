@@ -160,3 +160,40 @@ def test_one_chunk_per_stream_with_its_own_compression(tmp_path) -> None:
     )
     with EpisodeReader(w.path) as ep:
         assert np.array_equal(ep.read_images("gelsight").frames, np.stack(w.images["gelsight"]))
+
+
+@pytest.mark.parametrize("stamp", [0, 999, 1_000_000_000, T0 + 123_456_789])
+@pytest.mark.parametrize("n", [0, 1, 50])
+def test_event_packets_serialise_exactly_like_protobuf(stamp: int, n: int) -> None:
+    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+
+    from mitas_data.episode import EVENT_DTYPE, codec
+
+    rng = np.random.default_rng(n)
+    ev = np.zeros(n, EVENT_DTYPE)
+    ev["t"] = stamp // 1000 * 1000 + np.sort(rng.integers(1, 99_000, n)) * 1000
+    ev["x"], ev["y"], ev["p"] = (
+        rng.integers(0, 640, n),
+        rng.integers(0, 480, n),
+        rng.integers(0, 2, n),
+    )
+    packed = np.empty(n, [("x", "<u2"), ("y", "<u2"), ("t", "<u4"), ("p", "u1")])
+    packed["x"], packed["y"], packed["p"] = ev["x"], ev["y"], ev["p"]
+    packed["t"] = (ev["t"] - stamp // 1000 * 1000) // 1000
+    ref = PointCloud(frame_id="evetac", point_stride=9, data=packed.tobytes())
+    ref.timestamp.seconds, ref.timestamp.nanos = divmod(stamp, 1_000_000_000)
+    ref.timestamp.SetInParent()
+    ref.pose.position.SetInParent()
+    ref.pose.orientation.w = 1.0
+    for name, offset, kind in (
+        ("x", 0, "UINT16"),
+        ("y", 2, "UINT16"),
+        ("t", 4, "UINT32"),
+        ("p", 8, "UINT8"),
+    ):
+        ref.fields.add(name=name, offset=offset, type=PackedElementField.NumericType.Value(kind))
+    fast = codec.encode_events(stamp, ev, frame_id="evetac")
+    assert fast == ref.SerializeToString()
+    t0, back = codec.decode_events(fast)
+    assert t0 == stamp and np.array_equal(back, ev)
