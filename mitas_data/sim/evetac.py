@@ -203,7 +203,7 @@ class EventCamera:
             np.minimum(q[k + 1], hi[k], out=q[k + 1])
         self.ref[pix] = ref + q[-1].astype(np.float64) * thr
         step = q[1:] - q[:-1]  # crossings per render (whole thresholds, signed)
-        kk, aa = np.divmod(np.flatnonzero(step), step.shape[1])
+        kk, aa = np.divmod(np.flatnonzero(step != 0), step.shape[1])
         order = np.argsort(aa, kind="stable")  # pixel-major, so events come out sorted per pixel
         kk, aa = kk[order], aa[order]
         if kk.size == 0:
