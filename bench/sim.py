@@ -6,10 +6,12 @@ For each task, ``--episodes`` expert episodes (fixed seeds) run pinned to one CP
   events at 1 kHz, integrated frames at 200 Hz);
 - ``record``: the same episodes written to episode files by ``record_sim_episode`` (JPEG wrist,
   lossless tactile, zstd chunks, close and fsync included).
-Real-time factor = simulated seconds / wall seconds (target >= 5). A breakdown shows where one
-simulated second goes (ms of wall time per component), to locate a missed target.
+Real-time factor = simulated seconds / seconds of the clock (target >= 5). The default clock is
+this process's CPU time (``--clock cpu``), which other jobs on a shared machine do not inflate
+(much); ``--clock wall`` uses perf_counter. A breakdown shows where one simulated second goes
+(ms of the clock per component, one run, not best-of), to locate a missed target.
 
-Run: ``PYTHONPATH=. .venv/bin/python bench/sim.py [--episodes N] [--repeat N] [--json]``.
+Run: ``PYTHONPATH=. .venv/bin/python bench/sim.py [--episodes N] [--repeat N] [--clock C]``
 The last line is ``sim_x_realtime: S  record_x_realtime: R`` (worst task).
 """
 
@@ -21,6 +23,7 @@ import sys
 import tempfile
 from collections import defaultdict
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -123,8 +126,8 @@ def main() -> None:
         folder = Path(tmp)
         for task in TASKS:
             env = make_env(task, seed=0)
-            t_sim, sim_s = best_of(args.repeat, lambda env=env: _run(env, seeds))
-            t_rec, rec_s = best_of(args.repeat, lambda task=task: _record(task, seeds, folder))
+            t_sim, sim_s = best_of(args.repeat, partial(_run, env, seeds))
+            t_rec, rec_s = best_of(args.repeat, partial(_record, task, seeds, folder))
             size = sum(p.stat().st_size for p in folder.glob("e*.mcap"))
             report["tasks"][task] = {
                 "sim_seconds": sim_s,
@@ -147,7 +150,7 @@ def main() -> None:
                 f"{r['file_mb_per_sim_s']:.2f} MB per sim s"
             )
             parts = "  ".join(f"{k} {v:.0f}" for k, v in sorted(r["ms_per_sim_s"].items()))
-            print(f"{'':14s} wall ms per sim s: {parts}")
+            print(f"{'':14s} {args.clock} ms per sim s: {parts}")
     worst_sim = min(r["sim_x_realtime"] for r in report["tasks"].values())
     worst_rec = min(r["record_x_realtime"] for r in report["tasks"].values())
     print(f"sim_x_realtime: {worst_sim:.2f}  record_x_realtime: {worst_rec:.2f}")
