@@ -41,6 +41,7 @@ SUCCESS_COVERAGE = 0.9
 BOARD_X_MM = 450.0
 TARGET_FORCE_N = 5.0
 SWEEP_MM = 4.0  # expert's stroke speed per control step (60 mm/s)
+STICK_SLIP_MM_S = 53.0  # stick-slip: kicks of sd 2 F min(v / 53 mm/s, 2) mm/s per tick (F in N)
 
 
 def _contact(c0: float, a: float) -> tuple[float, float]:
@@ -141,7 +142,8 @@ class Wiping(Task):
             if abs(vy) > 1.0:
                 fric = BOARD_FRICTION * f + HARD_FRICTION * k_hard
                 fy = -fric * math.copysign(1.0, vy)
-                self.osc.kick(float(rng.normal(0.0, 2.0 * f)) * min(abs(vy) / 40.0, 2.0))
+                scale = min(abs(vy) / STICK_SLIP_MM_S, 2.0)
+                self.osc.kick(float(rng.normal(0.0, 2.0 * f)) * scale)
             dy = abs(cy - self._face_y)
             if abs(cmd[2] - self.line[2]) < FACE_H_MM / 2 - 3.0 and dy > 0:
                 # Archard wear: ink removed ~ pressure x sliding distance, per point of the line
