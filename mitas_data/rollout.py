@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from .episode import EpisodeInfo, EpisodeWriter
 from .errors import ConfigError, EpisodeWriteError
 from .functional import minmax_unnormalize
 from .live import ObservationBuffer
@@ -152,13 +151,7 @@ def evaluate_sim(
     (``eval_sim.json``) go to ``out``. ``max_steps`` cuts rollouts shorter than the task's own
     time limit (a cut rollout that has not succeeded counts as a failure)."""
     from .sim import make_env
-    from .sim.record import (
-        calibration,
-        episode_file_name,
-        episode_seed,
-        sensor_infos,
-        write_samples,
-    )
+    from .sim.record import episode_file_name, episode_seed, record_sim_episode
 
     loaded = load_run(run, device=device)
     env = make_env(task, seed=seed)
@@ -171,49 +164,33 @@ def evaluate_sim(
                     "episode exists", path=p, hint="pass --overwrite to replace it"
                 )
     rollouts: list[Rollout] = []
-    lo = np.array([-cfg.hard_step_m] * 3 + [-cfg.hard_step_rad])
+    limit = np.array([cfg.hard_step_m] * 3 + [cfg.hard_step_rad])
     for i, path in enumerate(targets):
-        ep_seed = episode_seed(seed, i)
-        info = EpisodeInfo(
-            task=task,
-            episode_index=i,
-            operator=f"policy:{Path(run).name}",
-            robot="sim-4dof",
-            rig="sim",
-            control_rate_hz=float(cfg.clock.control_rate_hz),
-            extra={"seed": str(ep_seed), "run": str(run)},
-        )
         actor = PolicyActor(
             loaded,
             event_hw=(cfg.evetac.height, cfg.evetac.width),
             n_act=n_act,
             flow_steps=flow_steps,
-            seed=ep_seed,
+            seed=episode_seed(seed, i),
         )
-        with EpisodeWriter(
+
+        def act(result: Any, actor: PolicyActor = actor) -> np.ndarray:
+            actor.observe(result.samples)
+            return np.clip(actor.act(result.t_ns), -limit, limit)
+
+        rec = record_sim_episode(
             path,
-            info=info,
-            sensors=sensor_infos(cfg),
-            calibration=calibration(cfg),
+            task=task,
+            seed=seed,
+            episode_index=i,
             overwrite=overwrite,
-        ) as w:
-            first = env.reset(seed=ep_seed)
-            write_samples(w, first.samples)
-            w.add_reference("gelsight", env.gelsight_reference())
-            w.add_reference("evetac", env.evetac_reference())
-            actor.observe(first.samples)
-            steps = 0
-            while True:
-                action = np.clip(actor.act(env.t_ns), lo, -lo)
-                r = env.step(action)
-                steps += 1
-                write_samples(w, r.samples)
-                actor.observe(r.samples)
-                if r.done or (max_steps is not None and steps >= max_steps):
-                    break
-            metrics = env.metrics()
-            w.set_outcome(success=r.success, extra={**metrics, "steps": str(steps)})
-        rollouts.append(Rollout(path, task, ep_seed, r.success, steps, metrics))
+            env=env,
+            act=act,
+            operator=f"policy:{Path(run).name}",
+            max_steps=max_steps,
+            extra={"run": str(run)},
+        )
+        rollouts.append(Rollout(path, task, rec.seed, rec.success, rec.steps, rec.metrics))
         if progress is not None:
             progress(i + 1, episodes, rollouts[-1])
     wins = sum(r.success for r in rollouts)

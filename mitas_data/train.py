@@ -385,7 +385,7 @@ def train(
     )
     meta = {
         "train_config": config.to_dict(),
-        "model_config": _model_config_json(mcfg),
+        "model_config": mcfg.to_dict(),
         "sensors": list(mcfg.sensors),
         "stats": train_ds.stats.to_dict(),
         "data": {
@@ -519,21 +519,11 @@ def policy_loss(
     return loss * (count * env.world / total.clamp_min(1.0)).to(loss.dtype)
 
 
-def _model_config_json(mcfg: ModelConfig) -> dict[str, Any]:
-    d = asdict(mcfg)
-    d["sensors"] = list(mcfg.sensors)
-    d["stem_widths"] = {k: list(v) for k, v in mcfg.stem_widths.items()}
-    return d
-
-
 def model_config_from_json(d: Mapping[str, Any]) -> ModelConfig:
-    """Inverse of the ``model_config`` stored in checkpoints."""
-    kw = dict(d)
-    kw["sensors"] = tuple(kw["sensors"])
-    kw["stem_widths"] = {k: tuple(v) for k, v in kw["stem_widths"].items()}
+    """The ``model_config`` stored in a checkpoint (``ModelConfig.to_dict``) as a config."""
     try:
-        return ModelConfig(**kw)
-    except TypeError as err:
+        return ModelConfig.from_dict(d)
+    except (ConfigError, TypeError) as err:
         raise CheckpointError(f"checkpoint's model config does not fit this mitas: {err}") from err
 
 

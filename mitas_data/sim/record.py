@@ -16,7 +16,7 @@ import numpy as np
 from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo
 from mitas_data.errors import EpisodeWriteError, SimError
 from mitas_data.sim.config import SimConfig
-from mitas_data.sim.env import Samples, SimEnv, make_env
+from mitas_data.sim.env import Samples, SimEnv, StepResult, make_env
 from mitas_data.sim.tasks import DEFAULT_TASK, TASKS
 
 
@@ -126,23 +126,36 @@ def write_samples(w: EpisodeWriter, samples: Samples) -> int:
     return n_events
 
 
-def _run_episode(env: SimEnv, w: EpisodeWriter | None, seed: int) -> tuple[bool, int, int]:
-    """Reset ``env`` with ``seed`` and run the expert to the end, writing to ``w`` if given."""
-    first = env.reset(seed=seed)
+#: ``act(result) -> action (4,)``: called with the reset's and every step's result; the default
+#: is the privileged expert.
+Actor = Callable[[StepResult], np.ndarray]
+
+
+def _run_episode(
+    env: SimEnv,
+    w: EpisodeWriter | None,
+    seed: int,
+    act: Actor | None = None,
+    max_steps: int | None = None,
+) -> tuple[bool, int, int]:
+    """Reset ``env`` with ``seed`` and run ``act`` (default: the expert) to the end of the
+    episode or ``max_steps``, writing to ``w`` if given. Returns (success, steps, events)."""
+    r = env.reset(seed=seed)
     n_events = 0
     if w is not None:
-        n_events += write_samples(w, first.samples)
+        n_events += write_samples(w, r.samples)
         w.add_reference("gelsight", env.gelsight_reference())
         w.add_reference("evetac", env.evetac_reference())
     steps = 0
     while True:
-        r = env.step(env.expert_action())
+        action = env.expert_action() if act is None else act(r)
+        r = env.step(action)
         steps += 1
         if w is not None:
             n_events += write_samples(w, r.samples)
         else:
             n_events += sum(len(ev) for _, ev in r.samples["evetac"])
-        if r.done:
+        if r.done or (max_steps is not None and steps >= max_steps):
             return r.success, steps, n_events
 
 
@@ -155,8 +168,16 @@ def record_sim_episode(
     overwrite: bool = False,
     config: SimConfig | None = None,
     env: SimEnv | None = None,
+    act: Actor | None = None,
+    operator: str = "expert:sim",
+    max_steps: int | None = None,
+    extra: dict[str, str] | None = None,
 ) -> RecordResult:
-    """Record one expert episode of ``task`` to ``path``; ``seed`` is the dataset seed."""
+    """Record one episode of ``task`` to ``path``; ``seed`` is the dataset seed.
+
+    ``act`` replaces the expert (e.g. a policy in closed loop, ``operator`` then names it);
+    ``max_steps`` cuts the episode short of the task's time limit.
+    """
     if task not in TASKS:
         raise SimError(f"unknown task {task!r}", hint=f"choose one of: {', '.join(TASKS)}")
     cfg = config or (env.config if env is not None else SimConfig())
@@ -165,11 +186,11 @@ def record_sim_episode(
     info = EpisodeInfo(
         task=task,
         episode_index=episode_index,
-        operator="expert:sim",
+        operator=operator,
         robot="sim-4dof",
         rig="sim",
         control_rate_hz=float(cfg.clock.control_rate_hz),
-        extra={"seed": str(ep_seed), "dataset_seed": str(seed)},
+        extra={"seed": str(ep_seed), "dataset_seed": str(seed), **(extra or {})},
     )
     with EpisodeWriter(
         path,
@@ -178,7 +199,7 @@ def record_sim_episode(
         calibration=calibration(cfg),
         overwrite=overwrite,
     ) as w:
-        success, steps, n_events = _run_episode(env, w, ep_seed)
+        success, steps, n_events = _run_episode(env, w, ep_seed, act, max_steps)
         metrics = env.metrics()
         w.set_outcome(success=success, extra={**metrics, "steps": str(steps)})
         counts = dict(w.counts)
