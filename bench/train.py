@@ -12,8 +12,9 @@ on this machine, in the same run:
   ``__getitem__`` + ``default_collate`` under a ``StepBatchSampler``) and for ``ds.loader()``
   (whole batches filled in shared memory).
 
-The ``headroom`` column is loader windows/s over training samples/s: above 1, the loader keeps
-up with that model. Wall-clock times; on a shared machine repeat and compare ratios, not absolutes.
+``headroom`` is the windows/s of the loader ``train()`` uses by default (per item, 0 workers)
+over training samples/s, ``best`` the same for the fastest loader: above 1, it keeps up.
+Wall-clock times; on a shared machine repeat and compare ratios, not absolutes.
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/train.py [--paper-batch 4] [--threads 1] [--json]``
 """
@@ -92,13 +93,15 @@ def loader_rate(ds: Any, *, batch: int, workers: int, batches: int, path: str) -
         sampler = StepBatchSampler(n=len(ds), batch_size=batch, seed=0, start=0, steps=batches)
         loader: Any = torch.utils.data.DataLoader(ds, batch_sampler=sampler, num_workers=workers)
     else:
-        loader = ds.loader(batch_size=batch, num_workers=workers, seed=0)
-    n, t0 = 0, time.perf_counter()
-    for k, b in enumerate(loader):
-        n += int(b["action"].shape[0])
-        if k + 1 >= batches:
-            break
+        loader = ds.loader(batch_size=batch, num_workers=workers, seed=0, drop_last=True)
+    n, k, t0 = 0, 0, time.perf_counter()
+    while k < batches:  # epochs of ds.loader() until ``batches`` batches
+        for b in loader:
+            n, k = n + int(b["action"].shape[0]), k + 1
+            if k >= batches:
+                break
     rate = n / (time.perf_counter() - t0)
+    del loader  # ends persistent workers
     return {"what": f"loader {path}", "workers": workers, "batch": batch, "windows_per_s": rate}
 
 
@@ -147,9 +150,14 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(train_rate(ds, preset=preset, batch=b, steps=n, device=dev))
     loaders = [r for r in rows if "windows_per_s" in r]
     best_loader = max(r["windows_per_s"] for r in loaders)
+    # what train() reads through by default: per-item windows, TrainConfig.num_workers = 0
+    train_loader = next(
+        r["windows_per_s"] for r in loaders if r["what"] == "loader train()" and not r["workers"]
+    )
     for r in rows:
         if "samples_per_s" in r:
-            r["headroom"] = best_loader / r["samples_per_s"]
+            r["headroom"] = train_loader / r["samples_per_s"]
+            r["headroom_best_loader"] = best_loader / r["samples_per_s"]
     info = {
         "cpu_cores": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
@@ -170,20 +178,22 @@ def main(argv: list[str] | None = None) -> int:
         f"(warm cache: {warm}); load average {info['load1']:.2f}"
     )
     hdr = f"{'what':<22}{'device':>7}{'batch':>7}{'workers':>9}{'per s':>11}{'step ms':>10}"
-    hdr += f"{'headroom':>10}"
+    hdr += f"{'headroom':>10}{'best':>7}"
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
         if "windows_per_s" in r:
             print(
                 f"{r['what']:<22}{'cpu':>7}{r['batch']:>7}{r['workers']:>9}"
-                f"{r['windows_per_s']:>11.0f}{'':>10}{'':>10}"
+                f"{r['windows_per_s']:>11.0f}"
             )
         else:
             print(
                 f"{r['what']:<22}{r['device']:>7}{r['batch']:>7}{'':>9}"
                 f"{r['samples_per_s']:>11.1f}{r['step_ms_p50']:>10.0f}{r['headroom']:>10.1f}"
+                f"{r['headroom_best_loader']:>7.1f}"
             )
+    print(f"loader_train_path_windows_per_s: {train_loader:.0f}")
     print(f"loader_best_windows_per_s: {best_loader:.0f}")
     for r in rows:
         if "samples_per_s" in r:

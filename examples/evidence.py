@@ -1,6 +1,6 @@
 """Does tactile sensing help? The tiny MiTaS preset trained on V, V+G and V+G+E, measured in sim.
 
-One command (about 35-45 min on a 2-core CPU)::
+One command (about 25 min on a shared 2-core CPU, 1 torch thread)::
 
     PYTHONPATH=. .venv/bin/python examples/evidence.py --out docs/evidence
 
@@ -69,11 +69,14 @@ def mean_action_mse(run: Path, data: list[Path]) -> dict[str, dict[str, float]]:
     }
 
 
-def zero_noise_mse(run: Path, data: list[Path], *, steps: int = 10) -> dict[str, float]:
+def zero_noise_mse(
+    run: Path, data: list[Path], *, steps: int = 10
+) -> tuple[dict[str, float], list[float]]:
     """Normalised action MSE when the flow is integrated from x0 = 0 instead of N(0, I) noise:
     a deterministic decode near the centre of the learned distribution, which separates what the
     model knows from the variance a single random sample adds (the MSE of one sample of a perfect
-    model is the mean baseline's *plus* the conditional variance)."""
+    model is the mean baseline's *plus* the conditional variance). Also the mean over dimensions
+    per held-out episode, for paired comparisons."""
     import torch
 
     from mitas_data.dataset import WindowDataset
@@ -84,6 +87,7 @@ def zero_noise_mse(run: Path, data: list[Path], *, steps: int = 10) -> dict[str,
     ds = WindowDataset(data, sensors=loaded.sensors, config=loaded.window, stats=loaded.stats)
     cfg = loaded.policy.config
     total, count = np.zeros(4), 0.0
+    ep_sum, ep_count = np.zeros(len(ds.episodes)), np.zeros(len(ds.episodes))
     for b0 in range(0, len(ds), 64):
         b = ds.batch(list(range(b0, min(len(ds), b0 + 64))), shared=False)
         obs = to_model_batch(b, torch.device("cpu"))
@@ -91,9 +95,13 @@ def zero_noise_mse(run: Path, data: list[Path], *, steps: int = 10) -> dict[str,
         pred = loaded.policy.sample(obs, steps=steps, noise=x0).numpy().astype(np.float64)
         y = b["action"].numpy().astype(np.float64)
         m = b["action_mask"].numpy()[..., None].astype(np.float64)
-        total += (((pred - y) ** 2) * m).sum(axis=(0, 1))
+        sq = ((pred - y) ** 2) * m
+        total += sq.sum(axis=(0, 1))
         count += float(m.sum())
-    return {d: float(v / max(count, 1.0)) for d, v in zip(DIMS, total, strict=True)}
+        np.add.at(ep_sum, b["episode"].numpy(), sq.sum(axis=(1, 2)) / 4)
+        np.add.at(ep_count, b["episode"].numpy(), m.sum(axis=(1, 2)))
+    per_dim = {d: float(v / max(count, 1.0)) for d, v in zip(DIMS, total, strict=True)}
+    return per_dim, [float(v) for v in ep_sum / np.maximum(ep_count, 1.0)]
 
 
 def loss_curve(run: Path) -> dict[str, list[float]]:
@@ -176,7 +184,13 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
         f"{p['rollouts']} closed-loop rollouts per model on the same reset seeds "
         f"(n_act {p['n_act']}). Machine: {p['machine']}. Status: **{res['status']}**.",
         "",
-        "Reproduce (one command, ~40 min on a 2-core CPU):",
+        "Reproduce (one command; "
+        + (
+            f"{res['timings']['total'] / 60:.0f} min here"
+            if "total" in res.get("timings", {})
+            else "about 25 min on a shared 2-core CPU"
+        )
+        + "; `--reuse` keeps finished runs and rollouts):",
         "",
         "```",
         res["command"],
@@ -257,6 +271,8 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
         lines += ["", "![loss curves](loss_curves.png)", ""]
     if res.get("notes"):
         lines += ["## Reading", "", *res["notes"], ""]
+    if (path.parent / "ANALYSIS.md").exists():
+        lines += ["Interpretation and caveats: [ANALYSIS.md](ANALYSIS.md).", ""]
     path.write_text("\n".join(lines))
 
 
@@ -324,6 +340,16 @@ def reading(res: dict[str, Any]) -> list[str]:
                 f"({sampled / b:.2f}× the mean-action predictor's {b:.4f}), "
                 f"{zero:.4f} decoding from x0 = 0 ({zero / b:.2f}×)."
             )
+    ref = off.get("V", {}).get("zero_noise_per_episode")
+    for k, v in off.items():
+        mine = v.get("zero_noise_per_episode")
+        if k == "V" or not ref or not mine:
+            continue
+        better = sum(a < b for a, b in zip(mine, ref, strict=True))
+        notes.append(
+            f"- {k} vs V, decoded from x0 = 0, per held-out episode: lower MSE on "
+            f"{better}/{len(ref)} episodes."
+        )
     sim = res.get("closed_loop", {})
     if len(sim) > 1 and "V" in sim:
         lo_v, hi_v = sim["V"]["ci95"]
@@ -351,7 +377,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--rollouts", type=int, default=30)
     ap.add_argument("--n-act", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seeds the episodes and the rollouts")
+    ap.add_argument("--train-seed", type=int, default=None, help="training seed (default --seed)")
     ap.add_argument("--sensors", default=",".join(SENSOR_SETS))
     ap.add_argument(
         "--reuse", action="store_true", help="keep finished runs and rollouts of the same options"
@@ -375,12 +402,14 @@ def main(argv: list[str] | None = None) -> int:
     previous: dict[str, float] = {}
     if args.reuse and (out / "results.json").exists():
         previous = json.loads((out / "results.json").read_text()).get("timings", {})
-    options = {**DEMO_TRAIN_OPTIONS, "steps": args.steps, "seed": args.seed}
+    train_seed = args.seed if args.train_seed is None else args.train_seed
+    options = {**DEMO_TRAIN_OPTIONS, "steps": args.steps, "seed": train_seed}
     options.update(val_fraction=0.1, val_every=max(1, args.steps // 6))
     options.update(checkpoint_every=args.steps)
     res: dict[str, Any] = {
         "status": "running",
-        "command": "PYTHONPATH=. .venv/bin/python examples/evidence.py " + " ".join(sys.argv[1:]),
+        "command": "PYTHONPATH=. nice -n 10 .venv/bin/python examples/evidence.py "
+        + " ".join(a for a in (argv if argv is not None else sys.argv[1:]) if a != "--reuse"),
         "params": {
             "task": TASK,
             "train_episodes": args.train_episodes,
@@ -389,6 +418,7 @@ def main(argv: list[str] | None = None) -> int:
             "rollouts": args.rollouts,
             "n_act": args.n_act,
             "seed": args.seed,
+            "train_seed": train_seed,
             "threads": args.threads,
             "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, "
             f"{args.threads} torch thread(s)",
@@ -435,10 +465,16 @@ def main(argv: list[str] | None = None) -> int:
             "windows": off.windows,
             "mse_normalised": off.normalised,
             "mse_physical": off.physical,
-            "mse_normalised_zero_noise": zero_noise_mse(run, held_files),
         }
+        zero, per_episode = zero_noise_mse(run, held_files)
+        res["offline"][sensors]["mse_normalised_zero_noise"] = zero
+        res["offline"][sensors]["zero_noise_per_episode"] = per_episode
         res["timings"][f"offline_{sensors}"] = time.perf_counter() - t
         save()
+        res["notes"] = reading(res)
+        save()
+        if args.rollouts <= 0:
+            continue
         t = time.perf_counter()
         _log(f"rollouts {sensors}: offline mse {np.mean(list(off.normalised.values())):.4f}")
         stamp = {"episodes": args.rollouts, "seed": args.seed + 7, "n_act": args.n_act}
@@ -471,7 +507,8 @@ def main(argv: list[str] | None = None) -> int:
         res["notes"] = reading(res)
         save()
     res["status"] = "complete"
-    res["timings"]["total"] = time.perf_counter() - t0
+    stages = [v for k, v in res["timings"].items() if k != "total"]
+    res["timings"]["total"] = float(np.nansum(stages)) if args.reuse else time.perf_counter() - t0
     save()
     _log(f"done in {res['timings']['total']:.0f} s; results in {out / 'results.json'}")
     return 0
