@@ -264,7 +264,7 @@ def index_episode(
         if stream == "evetac":
             continue
         pub, log = [], []
-        for msg in reader.iter_raw(stream):
+        for msg in reader.iter_messages(stream):  # times only: no payload copies
             pub.append(msg.publish_time)
             log.append(msg.log_time)
         order = np.argsort(np.asarray(pub, np.int64), kind="stable")

@@ -473,7 +473,7 @@ class EpisodeReader:
         """End-effector poses in [start_ns, end_ns)."""
         rows = [
             self._decode("ee_pose", m, codec.decode_pose)
-            for m in self.iter_raw("ee_pose", start_ns=start_ns, end_ns=end_ns)
+            for m in self.iter_messages("ee_pose", start_ns=start_ns, end_ns=end_ns)
         ]
         times = np.array([r[0] for r in rows], np.int64)
         pos = np.array([r[1] for r in rows], float).reshape(-1, 3)
@@ -486,7 +486,7 @@ class EpisodeReader:
         """Actions in [start_ns, end_ns)."""
         rows = [
             self._decode("action", m, codec.decode_action)
-            for m in self.iter_raw("action", start_ns=start_ns, end_ns=end_ns)
+            for m in self.iter_messages("action", start_ns=start_ns, end_ns=end_ns)
         ]
         times = np.array([r[0] for r in rows], np.int64)
         return ActionSeries(times, np.array([r[1] for r in rows], float).reshape(-1, 4))
@@ -497,7 +497,7 @@ class EpisodeReader:
         """Gripper states in [start_ns, end_ns)."""
         rows = [
             self._decode("gripper", m, codec.decode_gripper)
-            for m in self.iter_raw("gripper", start_ns=start_ns, end_ns=end_ns)
+            for m in self.iter_messages("gripper", start_ns=start_ns, end_ns=end_ns)
         ]
         return GripperSeries(
             np.array([r[0] for r in rows], np.int64),
