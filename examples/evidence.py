@@ -234,14 +234,14 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
             f"## Closed-loop success on `{TASK}` (95 % Wilson interval)",
             "",
             "| policy | successes | rate | 95 % CI | entered | max depth mm | abs yaw err ° "
-            "| rim catches | steps |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| yaw err / in-hand yaw | rim catches | steps |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         exp = res.get("expert_success_heldout")
         if exp:
             lines.append(
                 f"| expert (privileged, held-out recordings) | {exp[0]}/{exp[1]} | "
-                f"{exp[0] / exp[1]:.0%} | | | | | | |"
+                f"{exp[0] / exp[1]:.0%} | | | | | | | |"
             )
         for k, v in sim.items():
             lo, hi = v["ci95"]
@@ -250,6 +250,7 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
                 f"[{lo:.0%}, {hi:.0%}] | {v.get('entered_fraction', float('nan')):.0%} | "
                 f"{v.get('max_depth_mm_mean', float('nan')):.2f} | "
                 f"{v.get('abs_yaw_error_deg_mean', float('nan')):.1f} | "
+                f"{v.get('yaw_error_vs_in_hand_yaw_slope', float('nan')):.2f} | "
                 f"{v.get('rim_catches_mean', float('nan')):.1f} | "
                 f"{v.get('steps_mean', float('nan')):.0f} |"
             )
@@ -302,7 +303,12 @@ def rollout_summary(rollouts: list[dict[str, Any]]) -> dict[str, float]:
         vals = [f(r[key]) for r in rollouts if key in r]
         return float(np.mean(vals)) if vals else float("nan")
 
+    ye = [float(r["yaw_error_deg"]) for r in rollouts if "yaw_error_deg" in r]
+    ih = [float(r["in_hand_yaw_deg"]) for r in rollouts if "in_hand_yaw_deg" in r]
+    # final yaw error against the reset's in-hand yaw: 1 = ignores it, 0 = compensates it
+    slope = float(np.polyfit(ih, ye, 1)[0]) if len(ye) == len(ih) > 2 else float("nan")
     return {
+        "yaw_error_vs_in_hand_yaw_slope": slope,
         "steps_mean": mean("steps"),
         "max_depth_mm_mean": mean("max_depth_mm"),
         "entered_fraction": mean("max_depth_mm", lambda v: float(v) > 0),
