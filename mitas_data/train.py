@@ -297,10 +297,7 @@ def _open_datasets(
 
 def _validate(model: nn.Module, ds: Any, config: TrainConfig, device: torch.device) -> float:
     """Mean loss over ``val_batches`` fixed batches of the validation split (same every time)."""
-    policy = cast(
-        MitasPolicy,
-        model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model,
-    )
+    policy = unwrap(model)
     policy.eval()
     sampler = StepBatchSampler(
         n=len(ds),
@@ -458,6 +455,13 @@ def train(
     return TrainResult(out, last_ckpt, config.steps, loss_v, val_v, policy.count_parameters())
 
 
+def unwrap(model: nn.Module) -> MitasPolicy:
+    """The policy inside a DDP-wrapped :class:`Objective` (or the policy itself)."""
+    if isinstance(model, nn.parallel.DistributedDataParallel):
+        return cast(MitasPolicy, model.module.policy)
+    return cast(MitasPolicy, model)
+
+
 class Objective(nn.Module):
     """Stateless adapter that exposes the policy's loss as ``forward``, so that DDP (which
     all-reduces gradients in its forward/backward hooks) can call it."""
@@ -494,10 +498,7 @@ def policy_loss(
     """
     n = int(batch["action"].shape[0])
     per = config.batch_size // env.world
-    policy = cast(
-        MitasPolicy,
-        model.module.policy if isinstance(model, nn.parallel.DistributedDataParallel) else model,
-    )
+    policy = unwrap(model)
     cfg = policy.config
     noise, t = sample_noise(
         config.seed,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -18,7 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CFG = TrainConfig(
     steps=3,
     batch_size=8,
-    val_fraction=0.0,
+    val_fraction=0.34,
+    val_every=2,
     checkpoint_every=3,
     warmup_steps=1,
     lr_policy=1e-3,
@@ -31,7 +33,7 @@ def test_two_processes_equal_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     cache = tmp_path / "cache"
     monkeypatch.setenv("MITAS_CACHE_DIR", str(cache))
     data = tmp_path / "episodes"
-    for i in range(2):
+    for i in range(3):  # 2 train episodes + 1 validation episode (validated every 2 steps)
         write_synthetic(data / f"ep{i}.mcap", duration_s=2.0, seed=i)
     single = train([data], tmp_path / "single", CFG)
     env = {**os.environ, "MITAS_CACHE_DIR": str(cache), "OMP_NUM_THREADS": "1"}
@@ -54,6 +56,10 @@ def test_two_processes_equal_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
         cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [
+        json.loads(line) for line in (tmp_path / "ddp" / "metrics.jsonl").read_text().splitlines()
+    ]
+    assert [r["step"] for r in rows if "val_loss" in r] == [2, 3]  # validation ran under DDP
     a = load_checkpoint(single.checkpoint).model
     b = load_checkpoint(tmp_path / "ddp").model
     assert a.keys() == b.keys()
