@@ -9,7 +9,8 @@ reads its shard of the same global batches (DDP, gloo on CPU, nccl on GPU).
 
 A run folder holds ``config.json`` (the resolved configuration), ``metrics.jsonl`` (one JSON
 object per step and per validation), ``stats.json`` (normalisation statistics) and
-``checkpoints/`` (:mod:`mitas_data.checkpoint`).
+``checkpoints/`` (:mod:`mitas_data.checkpoint`), and ``tensorboard/`` when the tensorboard package
+is installed.
 """
 
 from __future__ import annotations
@@ -201,6 +202,7 @@ def begin_run(out: Path, config: TrainConfig, *, resume: bool) -> None:
     if resume:
         return
     shutil.rmtree(out / "checkpoints", ignore_errors=True)
+    shutil.rmtree(out / "tensorboard", ignore_errors=True)
     (out / METRICS_FILE).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     tmp = cfg_path.with_name(CONFIG_FILE + ".tmp")
@@ -392,6 +394,7 @@ def train(
         "windows": train_ds.describe(),
     }
     metrics = open(out / METRICS_FILE, "a") if env.main else None  # noqa: SIM115
+    board = _tensorboard(out) if env.main else None
     loss_v, val_v, last_ckpt = float("nan"), None, latest_checkpoint(out)
     tick = time.perf_counter()
     try:
@@ -422,6 +425,10 @@ def train(
             if metrics is not None:
                 metrics.write(json.dumps(record) + "\n")
                 metrics.flush()
+            if board is not None:
+                for key, value in record.items():
+                    if key != "step":
+                        board.add_scalar(f"train/{key}", value, done)
             if env.main and (done % config.checkpoint_every == 0 or done == config.steps):
                 tensors, scalars = optimizer_to_tensors(opt)
                 last_ckpt = save_checkpoint(
@@ -447,12 +454,23 @@ def train(
     finally:
         if metrics is not None:
             metrics.close()
+        if board is not None:
+            board.close()
     if env.world > 1:
         dist.barrier()  # rank 0 has written the final checkpoint
         last_ckpt = latest_checkpoint(out)
     if last_ckpt is None:
         raise CheckpointError("run ended without a checkpoint", path=out)
     return TrainResult(out, last_ckpt, config.steps, loss_v, val_v, policy.count_parameters())
+
+
+def _tensorboard(out: Path) -> Any:
+    """A TensorBoard writer into ``out/tensorboard`` when the tensorboard package is installed."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # optional: metrics.jsonl always has everything
+        return None
+    return SummaryWriter(log_dir=str(out / "tensorboard"))
 
 
 def unwrap(model: nn.Module) -> MitasPolicy:

@@ -203,3 +203,17 @@ def test_resume_with_other_data_is_refused(tmp_path: Path, data: Path) -> None:
     with pytest.raises(UsageError, match="other data"):
         train([other], tmp_path / "run", CFG, resume=True)
     assert load_checkpoint(tmp_path / "run").step == 2  # nothing overwritten
+
+
+def test_tensorboard_events_when_installed(tmp_path: Path, data: Path) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    train([data], tmp_path / "run", CFG)
+    acc = EventAccumulator(str(tmp_path / "run" / "tensorboard"))
+    acc.Reload()
+    assert [e.step for e in acc.Scalars("train/loss")] == [1, 2, 3, 4]
+    assert [e.step for e in acc.Scalars("train/val_loss")] == [2, 4]
+    jsonl = [
+        json.loads(x)["loss"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    ]
+    assert [e.value for e in acc.Scalars("train/loss")] == pytest.approx(jsonl, rel=1e-6)
