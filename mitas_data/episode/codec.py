@@ -57,7 +57,8 @@ def stamp_ns(msg: Any) -> int:
 
 def encode_jpeg(t_ns: int, rgb: np.ndarray, *, frame_id: str, quality: int) -> bytes:
     """RGB uint8 (H, W, 3) → serialized ``foxglove.CompressedImage`` (JPEG)."""
-    ok, buf = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)  # 2x faster than encoding a strided view
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise DataError("JPEG encoding failed")
     msg = CompressedImage(frame_id=frame_id, format="jpeg", data=buf.tobytes())
@@ -90,7 +91,7 @@ def decode_image(schema: str, data: bytes) -> tuple[int, np.ndarray]:
         bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
         if bgr is None:
             raise DataError(f"cannot decode {cmsg.format or 'compressed'} image")
-        return stamp_ns(cmsg), np.ascontiguousarray(bgr[..., ::-1])
+        return stamp_ns(cmsg), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     if schema == "foxglove.RawImage":
         rmsg = RawImage.FromString(data)
         channels = {"mono8": 1, "rgb8": 3}.get(rmsg.encoding)
@@ -320,7 +321,7 @@ def scan_jpeg(buf: memoryview) -> tuple[int, np.ndarray]:
     if bgr is None:
         raise DataError("cannot decode compressed image")
     ts = wire.stamp(buf, wire.span_of(f, _CI["timestamp"]))
-    return ts, np.ascontiguousarray(bgr[..., ::-1])
+    return ts, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 _EVENT_MIDDLE: bytes | None = None
