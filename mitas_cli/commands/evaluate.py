@@ -29,9 +29,17 @@ def evaluate(
     n_act: Annotated[int, typer.Option(help="Actions executed per plan (--sim).")] = 2,
     flow_steps: Annotated[int, typer.Option(help="Euler steps K per plan.")] = 10,
     seed: Annotated[int, typer.Option(help="Seed of noise and rollout resets.")] = 0,
+    threads: Annotated[
+        int | None,
+        typer.Option(min=1, help="Torch CPU threads; 1 is often fastest for batch-1 rollouts."),
+    ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace existing rollout files.")] = False,
 ) -> None:
     """Evaluate a trained policy: action MSE per dimension (--data) or success rate (--sim)."""
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
     if sim == bool(data):
         raise UsageError("give exactly one of --data PATH... and --sim")
     if data:

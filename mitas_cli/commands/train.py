@@ -27,11 +27,17 @@ def train(
         Path | None, typer.Option(help="TOML file with any of these options.")
     ] = None,
     device: Annotated[str, typer.Option(help="cpu, cuda, or auto.")] = "auto",
+    threads: Annotated[
+        int | None, typer.Option(min=1, help="Torch CPU threads (default: torch's choice).")
+    ] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out.")] = False,
     force: Annotated[bool, typer.Option(help="Start over in a folder that holds a run.")] = False,
 ) -> None:
     """Train with the paper's recipe (metrics: RUN/metrics.jsonl, checkpoints: RUN/checkpoints)."""
     import torch
+
+    if threads is not None:
+        torch.set_num_threads(threads)
 
     from mitas_data.train import TrainConfig
     from mitas_data.train import train as run_training
