@@ -247,19 +247,20 @@ def decode_gripper(data: bytes) -> tuple[int, float, float, bool]:
     return stamp_ns(msg), msg.width, msg.force, msg.closed
 
 
-def decode_any(schema: str, data: bytes) -> int:
-    """Decode a message of any mitas schema fully; returns its stamp. Raises ``DataError``."""
+def decode_any(schema: str, data: bytes) -> tuple[int, np.ndarray | None]:
+    """Decode a message of any mitas schema fully → (stamp, the image or events array, or None
+    for the small messages). Raises ``DataError``."""
     try:
         if schema in ("foxglove.CompressedImage", "foxglove.RawImage"):
-            return decode_image(schema, data)[0]
+            return decode_image(schema, data)
         if schema == "foxglove.PointCloud":
-            return decode_events(data)[0]
+            return decode_events(data)
         if schema == "foxglove.PoseInFrame":
-            return decode_pose(data)[0]
+            return decode_pose(data)[0], None
         if schema == "mitas.v1.Action":
-            return decode_action(data)[0]
+            return decode_action(data)[0], None
         if schema == "mitas.v1.Gripper":
-            return decode_gripper(data)[0]
+            return decode_gripper(data)[0], None
     except DecodeError as err:
         raise DataError(f"corrupt {schema} message: {err}") from err
     raise DataError(f"unknown schema {schema!r}")

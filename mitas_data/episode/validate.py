@@ -205,36 +205,35 @@ class _Validator:
                 )
             last[stream] = t
         try:
-            stamp = codec.decode_any(schema.name, msg.data)
-            self.check_content(stream, schema.name, msg)
+            stamp, content = codec.decode_any(schema.name, msg.data)
+            self.check_content(stream, schema.name, content, msg.log_time)
         except MitasError as err:
             self.add(f"cannot decode message: {err.message}", stream, msg.log_time)
             return
         if stamp != msg.publish_time:
             self.add("message stamp differs from its publish time", stream, msg.log_time)
 
-    def check_content(self, stream: str, schema: str, msg: Message) -> None:
+    def check_content(
+        self, stream: str, schema: str, content: np.ndarray | None, log_time: int
+    ) -> None:
+        """Decoded ``content`` (an image or an events array) agrees with the declared sensor."""
         info = self.reader.sensors.get(stream)
-        if info is None:
+        if info is None or content is None:
             return
         if schema in ("foxglove.CompressedImage", "foxglove.RawImage"):
-            _, image = codec.decode_image(schema, msg.data)
+            image = content
             if image.shape[:2] != (info.height, info.width):
                 got = f"{image.shape[1]}x{image.shape[0]}"
-                self.add(
-                    f"frame is {got}, declared {info.width}x{info.height}", stream, msg.log_time
-                )
+                self.add(f"frame is {got}, declared {info.width}x{info.height}", stream, log_time)
         elif schema == "foxglove.PointCloud":
-            _, events = codec.decode_events(msg.data)
+            events = content
             if len(events) and (
                 events["x"].max() >= info.width
                 or events["y"].max() >= info.height
                 or events["p"].max() > 1
                 or np.any(np.diff(events["t"]) < 0)
             ):
-                self.add(
-                    "events outside the sensor, bad polarity or unsorted", stream, msg.log_time
-                )
+                self.add("events outside the sensor, bad polarity or unsorted", stream, log_time)
 
     def check_rates_and_gaps(self) -> None:
         for name, stream in self.reader.streams.items():
