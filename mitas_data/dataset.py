@@ -335,6 +335,12 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
             **kwargs,
         )
 
+    def fingerprint(self) -> str:
+        """Hash of this split's episode contents (as fingerprinted when preparing them) and
+        the window parameters: equal iff the same windows would be cut."""
+        blob = json.dumps([[e.fingerprint for e in self._episodes], self.config.fingerprint()])
+        return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
     def describe(self) -> dict[str, Any]:
         """Parameters and sizes, JSON-ready (recorded with whatever is built from the data)."""
         return {

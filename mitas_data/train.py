@@ -343,7 +343,7 @@ def train(
     ckpt = load_checkpoint(out) if resume and latest_checkpoint(out) else None
     stats = NormStats.from_dict(ckpt.meta["stats"]) if ckpt else None
     train_ds, val_ds = _open_datasets(data, config, mcfg, stats)
-    fingerprint = _fingerprint(train_ds)
+    fingerprint = train_ds.fingerprint()
     if ckpt is not None and ckpt.meta["data"]["fingerprint"] != fingerprint:
         raise UsageError(
             "--resume with other data than the run was trained on",
@@ -552,15 +552,3 @@ def _check_compatible(meta: Mapping[str, Any], mcfg: ModelConfig, path: Path) ->
         raise CheckpointError(
             f"checkpoint is for {saved.label()}, this run trains {mcfg.label()}", path=path
         )
-
-
-def _fingerprint(ds: Any) -> str:
-    import hashlib
-
-    from .dataset import episode_fingerprint
-
-    h = hashlib.sha256()
-    for p in ds.episodes:
-        h.update(episode_fingerprint(Path(p)).encode())
-    h.update(json.dumps(ds.config.to_dict(), sort_keys=True).encode())
-    return h.hexdigest()[:20]
