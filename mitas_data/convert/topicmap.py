@@ -15,8 +15,19 @@ A map file (all keys optional but ``topic``)::
     rate_hz = 25.0                 # declared rate (default: the rate measured in the bag)
 
     [streams.evetac]
-    topic = "/dvs/events"
+    topic = "/dvs/events"          # dvs_msgs/EventArray or event_camera_msgs/EventPacket (evt3)
     sensor_size = [640, 480]       # width, height (default: the messages' own)
+
+    [streams.ee_pose]
+    topic = "/tf"                  # PoseStamped, TransformStamped or tf2_msgs/TFMessage
+    parent = "panda_link0"         # the transform's parent and child frames (tf: required)
+    child = "panda_hand"
+
+    [streams.gripper]
+    topic = "/franka_gripper/joint_states"   # JointState, or std_msgs/Float32/Float64 (m)
+    joints = ["panda_finger_joint1", "panda_finger_joint2"]  # summed (default: *finger*)
+    scale = 1.0                    # width = value * scale (e.g. 0.001 for mm)
+    closed_below = 0.04            # width under which `closed` is set, m
 """
 
 from __future__ import annotations
@@ -45,6 +56,11 @@ class StreamOptions:
         serial: sensor serial for ``mitas.sensors``.
         rate_hz: declared rate, Hz; None = measured from the bag.
         sensor_size: event sensor (width, height) in px; None = from the messages.
+        parent: parent frame of a transform (``TransformStamped``, tf).
+        child: child frame of a transform.
+        joints: gripper finger joints of a ``JointState``, summed; None = names with "finger".
+        scale: gripper width = value × scale.
+        closed_below: gripper widths below this are ``closed``, m.
     """
 
     topic: str
@@ -54,6 +70,11 @@ class StreamOptions:
     serial: str = ""
     rate_hz: float | None = None
     sensor_size: tuple[int, int] | None = None
+    parent: str | None = None
+    child: str | None = None
+    joints: tuple[str, ...] | None = None
+    scale: float = 1.0
+    closed_below: float = 0.04
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,7 +126,21 @@ def _stream_options(name: str, table: Any) -> StreamOptions:
     where = f"streams.{name}"
     if not isinstance(table, dict) or not isinstance(table.get("topic"), str):
         raise ConfigError('needs a topic = "..." string', field=where)
-    known = {"topic", "resize", "colour", "color", "model", "serial", "rate_hz", "sensor_size"}
+    known = {
+        "topic",
+        "resize",
+        "colour",
+        "color",
+        "model",
+        "serial",
+        "rate_hz",
+        "sensor_size",
+        "parent",
+        "child",
+        "joints",
+        "scale",
+        "closed_below",
+    }
     unknown = sorted(set(table) - known)
     if unknown:
         raise ConfigError(f"unknown key(s) {', '.join(unknown)}", field=where)
@@ -115,8 +150,25 @@ def _stream_options(name: str, table: Any) -> StreamOptions:
     rate = table.get("rate_hz")
     if rate is not None and (not isinstance(rate, int | float) or rate <= 0):
         raise ConfigError("must be a positive number", field=f"{where}.rate_hz")
+    for key in ("parent", "child"):
+        if key in table and not isinstance(table[key], str):
+            raise ConfigError("must be a frame name string", field=f"{where}.{key}")
+    joints = table.get("joints")
+    if joints is not None and (
+        not isinstance(joints, list) or not joints or not all(isinstance(j, str) for j in joints)
+    ):
+        raise ConfigError("must be a list of joint names", field=f"{where}.joints")
+    for key in ("scale", "closed_below"):
+        value = table.get(key)
+        if value is not None and (not isinstance(value, int | float) or value <= 0):
+            raise ConfigError("must be a positive number", field=f"{where}.{key}")
     return StreamOptions(
         topic=table["topic"],
+        parent=table.get("parent"),
+        child=table.get("child"),
+        joints=tuple(joints) if joints is not None else None,
+        scale=float(table.get("scale", 1.0)),
+        closed_below=float(table.get("closed_below", 0.04)),
         resize=_pair(table["resize"], f"{where}.resize") if "resize" in table else None,
         colour=colour,
         model=str(table.get("model", "unknown")),
