@@ -1,4 +1,4 @@
-"""Encode and decode the protobuf messages of each stream (format v1).
+"""Encode and decode the protobuf messages of each stream (format 2; format 1 events read too).
 
 Pure functions between numpy arrays and serialized protobuf bytes; the writer, reader, validator
 and recovery all go through these so that every file is written and read one way.
@@ -21,9 +21,9 @@ from google.protobuf.message import DecodeError
 from ..errors import DataError
 from . import wire
 from .proto.mitas_pb2 import Action, Gripper
-from .spec import EVENT_DTYPE, PACKED_EVENT_DTYPE
+from .spec import EVENT_DTYPE, PACKED_EVENT_DTYPE_V1
 
-#: Longest span of event times inside one packet, ns (the packed ``t`` is µs after the stamp).
+#: Longest span of event times inside one packet after its stamp, ns.
 MAX_PACKET_SPAN_NS = 100_000_000
 
 MESSAGE_TYPES: dict[str, Any] = {
@@ -35,12 +35,23 @@ MESSAGE_TYPES: dict[str, Any] = {
     "mitas.v1.Gripper": Gripper,
 }
 
+#: Format 2 event layout: ``EVENT_DTYPE`` byte for byte (``t`` = ``t_lo`` + 2**32 ``t_hi``).
 _EVENT_FIELDS = (
+    ("t_lo", 0, PackedElementField.UINT32),
+    ("t_hi", 4, PackedElementField.INT32),
+    ("x", 8, PackedElementField.UINT16),
+    ("y", 10, PackedElementField.UINT16),
+    ("p", 12, PackedElementField.UINT8),
+)
+#: Format 1 event layout (``PACKED_EVENT_DTYPE_V1``): ``t`` in µs after the floored stamp.
+_EVENT_FIELDS_V1 = (
     ("x", 0, PackedElementField.UINT16),
     ("y", 2, PackedElementField.UINT16),
     ("t", 4, PackedElementField.UINT32),
     ("p", 8, PackedElementField.UINT8),
 )
+#: Bytes per event in the current layout.
+EVENT_STRIDE = EVENT_DTYPE.itemsize
 
 
 def _stamp(msg: Any, t_ns: int) -> None:
@@ -114,26 +125,20 @@ def decode_image(schema: str, data: bytes) -> tuple[int, np.ndarray]:
 
 
 def event_base(stamp_ns: int) -> int:
-    """Time the packed event offsets count from: the packet stamp floored to a microsecond."""
+    """Time the format-1 packed event offsets count from: the stamp floored to a microsecond."""
     return (int(stamp_ns) // 1000) * 1000
 
 
 def encode_events(t_ns: int, events: np.ndarray, *, frame_id: str) -> bytes:
     """Events (``EVENT_DTYPE``, all ``t`` in [t_ns, t_ns + 100 ms)) → ``foxglove.PointCloud``.
 
-    Packed times are whole microseconds after the stamp floored to a microsecond, so events
-    stamped on whole microseconds (as a DVS gives them) round-trip exactly.
+    The blob is the events' own bytes (``EVENT_DTYPE``, little endian), so times round-trip to
+    the nanosecond.
     """
-    packed = np.empty(len(events), PACKED_EVENT_DTYPE)
-    packed["x"] = events["x"]
-    packed["y"] = events["y"]
-    packed["t"] = (events["t"] - event_base(t_ns)) // 1000
-    packed["p"] = events["p"]
+    blob = np.ascontiguousarray(events, dtype=EVENT_DTYPE).tobytes()
     if frame_id == "evetac":  # the constant layout, without building a protobuf object
-        return _serialize_event_packet(t_ns, packed.tobytes())
-    msg = PointCloud(
-        frame_id=frame_id, point_stride=PACKED_EVENT_DTYPE.itemsize, data=packed.tobytes()
-    )
+        return _serialize_event_packet(t_ns, blob)
+    msg = PointCloud(frame_id=frame_id, point_stride=EVENT_STRIDE, data=blob)
     _stamp(msg, t_ns)
     msg.pose.position.SetInParent()
     msg.pose.orientation.w = 1.0
@@ -164,25 +169,35 @@ def _serialize_event_packet(t_ns: int, blob: bytes) -> bytes:
     return head + b"\x32" + _varint_bytes(len(blob)) + blob if blob else head
 
 
-def decode_events(data: bytes) -> tuple[int, np.ndarray]:
-    """``foxglove.PointCloud`` with the mitas event layout → (stamp ns, ``EVENT_DTYPE`` array).
-
-    Absolute event times are the stamp floored to a microsecond plus the packed offset.
-    """
-    msg = PointCloud.FromString(data)
-    layout = tuple((f.name, f.offset, f.type) for f in msg.fields)
-    if layout != _EVENT_FIELDS or msg.point_stride != PACKED_EVENT_DTYPE.itemsize:
-        raise DataError(f"PointCloud is not in the mitas event layout (fields {layout})")
-    if len(msg.data) % PACKED_EVENT_DTYPE.itemsize:
-        raise DataError(f"event blob of {len(msg.data)} bytes is not a multiple of 9")
-    packed = np.frombuffer(msg.data, PACKED_EVENT_DTYPE)
-    t0 = stamp_ns(msg)
+def unpack_events(blob: bytes | memoryview, *, stride: int, stamp_ns: int) -> np.ndarray:
+    """An event blob of either layout (``stride`` 13: format 2, 9: format 1) → ``EVENT_DTYPE``."""
+    if stride == EVENT_STRIDE:
+        return np.frombuffer(blob, EVENT_DTYPE).copy()
+    packed = np.frombuffer(blob, PACKED_EVENT_DTYPE_V1)
     events = np.empty(len(packed), EVENT_DTYPE)
-    events["t"] = packed["t"].astype(np.int64) * 1000 + event_base(t0)
+    events["t"] = packed["t"].astype(np.int64) * 1000 + event_base(stamp_ns)
     events["x"] = packed["x"]
     events["y"] = packed["y"]
     events["p"] = packed["p"]
-    return t0, events
+    return events
+
+
+def _layout_stride(layout: tuple[tuple[str, int, int], ...], stride: int) -> int:
+    """``stride`` if (fields, stride) is one of the mitas event layouts, else ``DataError``."""
+    if (layout, stride) in ((_EVENT_FIELDS, EVENT_STRIDE), (_EVENT_FIELDS_V1, 9)):
+        return stride
+    raise DataError(f"PointCloud is not in a mitas event layout (fields {layout}, stride {stride})")
+
+
+def decode_events(data: bytes) -> tuple[int, np.ndarray]:
+    """``foxglove.PointCloud`` in a mitas event layout → (stamp ns, ``EVENT_DTYPE`` array)."""
+    msg = PointCloud.FromString(data)
+    layout = tuple((f.name, f.offset, f.type) for f in msg.fields)
+    stride = _layout_stride(layout, msg.point_stride)
+    if len(msg.data) % stride:
+        raise DataError(f"event blob of {len(msg.data)} bytes is not a multiple of {stride}")
+    t0 = stamp_ns(msg)
+    return t0, unpack_events(msg.data, stride=stride, stamp_ns=t0)
 
 
 # --- pose, action, gripper --------------------------------------------------------------------
@@ -332,7 +347,7 @@ def _event_middle() -> bytes:
     """What the writer puts between an event packet's timestamp and its data (constant)."""
     global _EVENT_MIDDLE
     if _EVENT_MIDDLE is None:
-        msg = PointCloud(frame_id="evetac", point_stride=PACKED_EVENT_DTYPE.itemsize)
+        msg = PointCloud(frame_id="evetac", point_stride=EVENT_STRIDE)
         msg.timestamp.SetInParent()
         msg.pose.position.SetInParent()
         msg.pose.orientation.w = 1.0
@@ -345,9 +360,10 @@ def _event_middle() -> bytes:
     return _EVENT_MIDDLE
 
 
-def scan_event_packet(buf: memoryview) -> tuple[int, tuple[int, int]]:
-    """Locate a mitas event packet (``foxglove.PointCloud``) → (stamp ns, data span).
+def scan_event_packet(buf: memoryview) -> tuple[int, tuple[int, int], int]:
+    """Locate a mitas event packet (``foxglove.PointCloud``) → (stamp ns, data span, stride).
 
+    ``stride`` is 13 for the format-2 layout and 9 for format 1 (see :func:`unpack_events`).
     Packets serialised exactly as this library writes them take a fast path (the bytes between
     timestamp and data are constant); anything else is scanned field by field.
     """
@@ -359,11 +375,11 @@ def scan_event_packet(buf: memoryview) -> tuple[int, tuple[int, int]]:
         if buf[a:b] == mid:
             ts = wire.stamp(buf, (2, a))
             if b == n:
-                return ts, (n, n)
+                return ts, (n, n), EVENT_STRIDE
             if buf[b] == 0x32:
                 size, start = wire.varint(buf, b + 1)
-                if start + size == n and size % PACKED_EVENT_DTYPE.itemsize == 0:
-                    return ts, (start, n)
+                if start + size == n and size % EVENT_STRIDE == 0:
+                    return ts, (start, n), EVENT_STRIDE
     f = wire.scan(buf)
     spans = f.get(_PC["fields"], [])
     layout = b"".join(
@@ -371,33 +387,33 @@ def scan_event_packet(buf: memoryview) -> tuple[int, tuple[int, int]]:
         for s in spans
         if isinstance(s, tuple)
     )
-    if (
-        wire.scalar(f, 4) != PACKED_EVENT_DTYPE.itemsize
-        or layout != _canonical_event_fields_tagged()
+    stride = wire.scalar(f, 4)
+    if (layout, stride) not in (
+        (_tagged_fields(_EVENT_FIELDS), EVENT_STRIDE),
+        (_tagged_fields(_EVENT_FIELDS_V1), PACKED_EVENT_DTYPE_V1.itemsize),
     ):
-        raise DataError("PointCloud is not in the mitas event layout")
+        raise DataError("PointCloud is not in a mitas event layout")
     data = wire.span_of(f, _PC["data"]) or (0, 0)
-    if (data[1] - data[0]) % PACKED_EVENT_DTYPE.itemsize:
-        raise DataError("event blob is not a multiple of 9 bytes")
-    return wire.stamp(buf, wire.span_of(f, _PC["timestamp"])), data
+    if (data[1] - data[0]) % stride:
+        raise DataError(f"event blob is not a multiple of {stride} bytes")
+    return wire.stamp(buf, wire.span_of(f, _PC["timestamp"])), data, stride
 
 
 def _varint_len(n: int) -> int:
     return max(1, (n.bit_length() + 6) // 7)
 
 
-_TAGGED: bytes | None = None
+_TAGGED: dict[tuple[tuple[str, int, int], ...], bytes] = {}
 
 
-def _canonical_event_fields_tagged() -> bytes:
-    """The four ``fields`` entries as serialized inside a PointCloud (tag + length + body)."""
-    global _TAGGED
-    if _TAGGED is None:
+def _tagged_fields(fields: tuple[tuple[str, int, int], ...]) -> bytes:
+    """The ``fields`` entries of a layout as serialized inside a PointCloud (tag+length+body)."""
+    if fields not in _TAGGED:
         msg = PointCloud()
-        for name, offset, numeric in _EVENT_FIELDS:
+        for name, offset, numeric in fields:
             msg.fields.add(name=name, offset=offset, type=numeric)
-        _TAGGED = bytes(msg.SerializeToString())
-    return _TAGGED
+        _TAGGED[fields] = bytes(msg.SerializeToString())
+    return _TAGGED[fields]
 
 
 def locate_event_blobs(
@@ -438,14 +454,14 @@ def locate_event_blobs(
     b1 = u8[np.minimum(q + 2, size - 1)].astype(np.int64)
     b2 = u8[np.minimum(q + 3, size - 1)].astype(np.int64)
     vlen = np.where(b0 < 0x80, 1, np.where(b1 < 0x80, 2, 3))
-    ok &= empty | (b1 < 0x80) | (b2 < 0x80)
+    ok &= empty | (b0 < 0x80) | (b1 < 0x80) | (b2 < 0x80)  # varint ends within 3 bytes
     value = np.where(
         vlen == 1,
         b0,
         np.where(vlen == 2, (b0 & 0x7F) | (b1 << 7), (b0 & 0x7F) | ((b1 & 0x7F) << 7) | (b2 << 14)),
     )
     start = np.where(empty, pe, q + 1 + vlen)
-    ok &= empty | ((start + value == pe) & (value % PACKED_EVENT_DTYPE.itemsize == 0))
+    ok &= empty | ((start + value == pe) & (value % EVENT_STRIDE == 0))
     if not ok.all():
         return None
     return pub, start, pe

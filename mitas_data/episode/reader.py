@@ -51,7 +51,6 @@ from .spec import (
     FORMAT_MAJOR,
     GELSIGHT_REFERENCE,
     OUTCOME_RECORD,
-    PACKED_EVENT_DTYPE,
     PROFILE,
     SENSORS_RECORD,
     STREAMS,
@@ -124,27 +123,6 @@ class GripperSeries(NamedTuple):
     width: np.ndarray
     force: np.ndarray
     closed: np.ndarray
-
-
-def _unpack_events(
-    blob: bytes, bases: np.ndarray, counts: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Packed 9-byte events (offsets in µs from per-packet ``bases``) → (``EVENT_DTYPE`` array,
-    its int64 times). x and y sit side by side in both layouts and move as one u32."""
-    n = len(blob) // PACKED_EVENT_DTYPE.itemsize
-    src = np.frombuffer(blob, np.uint8)
-    events = np.empty(n, EVENT_DTYPE)
-    dst = events.view(np.uint8)
-    si, di = PACKED_EVENT_DTYPE.itemsize, EVENT_DTYPE.itemsize
-    xy_src = np.ndarray((n,), "<u4", src, 0, (si,))
-    xy_dst = np.ndarray((n,), "<u4", dst, 8, (di,))  # EVENT_DTYPE: t@0 x@8 y@10 p@12
-    xy_dst[...] = xy_src
-    dst[12::di] = src[8::si]
-    t = np.ndarray((n,), "<u4", src, 4, (si,)).astype(np.int64)
-    t *= 1000
-    t += np.repeat(bases, counts)
-    events["t"] = t
-    return events, t
 
 
 def check_format_version(version: str, *, path: Path) -> tuple[int, int]:
@@ -434,9 +412,9 @@ class EpisodeReader:
         lo = None if start_ns is None else max(0, start_ns - _EVENT_SLACK_NS)
         channel = self._channel("evetac")
         _, chunks, offsets = self._chunks.select(channel.id, start_ns=lo, end_ns=end_ns)
-        blobs: list[memoryview] = []
-        bases: list[np.ndarray] = []
-        counts: list[np.ndarray] = []
+        # Format-2 packets hold EVENT_DTYPE bytes: (record buffer, start, end) spans to copy.
+        spans: list[tuple[memoryview, np.ndarray, np.ndarray]] = []
+        others: list[np.ndarray] = []  # packets in another layout, decoded one by one
         cuts = np.flatnonzero(np.diff(chunks)) + 1
         for part in np.split(np.arange(len(chunks)), cuts) if len(chunks) else []:
             chunk = self._summary.chunk_indexes[int(chunks[part[0]])]
@@ -444,20 +422,32 @@ class EpisodeReader:
             found = codec.locate_event_blobs(
                 np.frombuffer(buf, np.uint8), offsets[part], channel.id
             )
-            if found is None:  # not our exact serialisation: decode packet by packet
-                found = self._scan_packets(buf, offsets[part])
-            pub, start, end = found
-            blobs.extend(
-                buf[int(s0) : int(e0)] for s0, e0 in zip(start, end, strict=True) if e0 > s0
-            )
-            bases.append(pub // 1000 * 1000)
-            counts.append((end - start) // PACKED_EVENT_DTYPE.itemsize)
-        events, t = _unpack_events(
-            b"".join(blobs),
-            np.concatenate(bases) if bases else np.zeros(0, np.int64),
-            np.concatenate(counts) if counts else np.zeros(0, np.int64),
-        )
-        if len(t) and np.any(t[1:] < t[:-1]):
+            if found is not None:
+                spans.append((buf, found[1], found[2]))
+            else:  # not our exact serialisation (or format 1): scan each packet
+                others.extend(self._scan_packets(buf, offsets[part]))
+        nbytes = sum(int((e - s).sum()) for _, s, e in spans)
+        events = np.empty(nbytes // EVENT_DTYPE.itemsize, EVENT_DTYPE)
+        out = events.view(np.uint8)
+        firsts = []  # index of each packet's first event
+        k = 0
+        for buf, starts, ends in spans:
+            src = np.frombuffer(buf, np.uint8)
+            for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True):
+                firsts.append(k)
+                out[k : k + e0 - s0] = src[s0:e0]
+                k += e0 - s0
+        t = events["t"]
+        # Events are sorted within a packet (a format rule that validate checks), so the
+        # stream is sorted when no packet starts before the previous one ends.
+        heads = np.array(firsts, np.int64) // EVENT_DTYPE.itemsize
+        heads = heads[(heads > 0) & (heads < len(t))]
+        unsorted = bool(np.any(t[heads] < t[heads - 1]))
+        if others:
+            events = np.concatenate([events, *others])
+            t = events["t"]
+            unsorted = bool(np.any(t[1:] < t[:-1]))
+        if unsorted:
             order = np.argsort(t, kind="stable")
             events, t = events[order], t[order]
         if start_ns is not None or end_ns is not None:
@@ -522,16 +512,15 @@ class EpisodeReader:
                 return np.ascontiguousarray(img[..., ::-1]) if img.ndim == 3 else img
         return None
 
-    def _scan_packets(
-        self, buf: memoryview, offsets: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per-packet fallback of :func:`codec.locate_event_blobs` (fields in any order)."""
-        pubs, starts, ends = [], [], []
+    def _scan_packets(self, buf: memoryview, offsets: np.ndarray) -> list[np.ndarray]:
+        """Per-packet fallback of :func:`codec.locate_event_blobs` (any field order, format 1
+        layout): the events of each packet."""
+        out = []
         for o in offsets.tolist():
             _op, length, _ch, _seq, log, _pub = struct.unpack_from("<BQHIQQ", buf, o)
             payload = buf[o + 31 : o + 9 + length]
             try:
-                stamp, span = codec.scan_event_packet(payload)
+                stamp, span, stride = codec.scan_event_packet(payload)
             except DataError as err:
                 raise EpisodeError(
                     f"cannot decode event packet: {err.message}",
@@ -539,10 +528,10 @@ class EpisodeReader:
                     stream="evetac",
                     time_ns=log,
                 ) from err
-            pubs.append(stamp)
-            starts.append(o + 31 + span[0])
-            ends.append(o + 31 + span[1])
-        return np.array(pubs, np.int64), np.array(starts, np.int64), np.array(ends, np.int64)
+            out.append(
+                codec.unpack_events(payload[span[0] : span[1]], stride=stride, stamp_ns=stamp)
+            )
+        return out
 
     def _decode(self, stream: str, message: Message | RawMessage, fn: Any) -> Any:
         try:

@@ -13,17 +13,21 @@ from typing import Final
 import numpy as np
 
 PROFILE: Final = "mitas"
-FORMAT_VERSION: Final = "1.0"
-FORMAT_MAJOR: Final = 1
+FORMAT_VERSION: Final = "2.0"
+FORMAT_MAJOR: Final = 2
 FORMAT_MINOR: Final = 0
 
 #: Structured dtype of decoded Evetac events: absolute time (int ns), pixel (x, y) in sensor
 #: coordinates, polarity 1 = ON (brighter), 0 = OFF (darker).
 EVENT_DTYPE: Final = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
 
-#: On-disk packed layout of one event inside a ``foxglove.PointCloud`` blob: x u16, y u16,
-#: t u32 (microseconds after the message's ``timestamp``), p u8; 9 bytes, little endian.
-PACKED_EVENT_DTYPE: Final = np.dtype([("x", "<u2"), ("y", "<u2"), ("t", "<u4"), ("p", "u1")])
+#: Format 2 stores events inside a ``foxglove.PointCloud`` blob byte for byte as ``EVENT_DTYPE``
+#: (13 bytes, little endian; PointCloud has no 64-bit integer type, so ``t`` is declared as the
+#: fields ``t_lo`` u32 and ``t_hi`` i32), so reading a stream is a copy.
+#:
+#: Format 1 layout, still read: x u16, y u16, t u32 (microseconds after the message's
+#: ``timestamp`` floored to a microsecond), p u8; 9 bytes, little endian.
+PACKED_EVENT_DTYPE_V1: Final = np.dtype([("x", "<u2"), ("y", "<u2"), ("t", "<u4"), ("p", "u1")])
 
 
 @dataclass(frozen=True, slots=True)

@@ -49,14 +49,15 @@ SCHEMAS = {
     "/action": "mitas.v1.Action",
     "/gripper": "mitas.v1.Gripper",
 }
-# Independent statement of the packed event layout: x u16, y u16, t u32 (µs after the stamp
-# floored to a whole µs), p u8.
-PACKED = np.dtype([("x", "<u2"), ("y", "<u2"), ("t", "<u4"), ("p", "u1")])
+# Independent statement of the format-2 packed event layout: absolute time in int ns split into
+# t_lo u32 and t_hi i32, then x u16, y u16, p u8; 13 bytes.
+PACKED = np.dtype([("t_lo", "<u4"), ("t_hi", "<i4"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
 EVENT_LAYOUT = [
-    {"name": "x", "offset": 0, "type": "UINT16"},
-    {"name": "y", "offset": 2, "type": "UINT16"},
-    {"name": "t", "offset": 4, "type": "UINT32"},
-    {"name": "p", "offset": 8, "type": "UINT8"},
+    {"name": "t_lo", "offset": 0, "type": "UINT32"},
+    {"name": "t_hi", "offset": 4, "type": "INT32"},
+    {"name": "x", "offset": 8, "type": "UINT16"},
+    {"name": "y", "offset": 10, "type": "UINT16"},
+    {"name": "p", "offset": 12, "type": "UINT8"},
 ]
 
 
@@ -240,17 +241,18 @@ def test_independent_reader_decodes_every_message(tmp_path: Path) -> None:
 
     # evetac: PointCloud decoded through its own field descriptions.
     c = topics["/evetac"]["checks"]
-    assert c["point_strides"] == [9] and c["all_blob_multiple"] and c["pose_set"]
+    assert c["point_strides"] == [13] and c["all_blob_multiple"] and c["pose_set"]
     assert [json.loads(layout) for layout in c["layouts"]] == [EVENT_LAYOUT]
     allev = np.concatenate([ev for _, ev in w.events])
-    rel = np.concatenate([(ev["t"] - stamp // 1000 * 1000) // 1000 for stamp, ev in w.events])
     assert c["points"] == len(allev)
     assert c["empty_packets"] == sum(len(ev) == 0 for _, ev in w.events) > 0
+    t = allev["t"].astype(np.int64)
     sums = {k: int(v) for k, v in c["field_sums"].items()}
     assert sums == {
+        "t_lo": int((t & 0xFFFFFFFF).sum()),
+        "t_hi": int((t >> 32).sum()),
         "x": int(allev["x"].sum(dtype=np.int64)),
         "y": int(allev["y"].sum(dtype=np.int64)),
-        "t": int(rel.sum()),
         "p": int(allev["p"].sum(dtype=np.int64)),
     }
     assert int(c["t_abs_sum"]) == sum(int(v) for v in allev["t"])
@@ -259,10 +261,11 @@ def test_independent_reader_decodes_every_message(tmp_path: Path) -> None:
         int(allev["t"].max()),
     )
     blobs = []
-    for stamp, ev in w.events:
+    for _, ev in w.events:
         packed = np.empty(len(ev), PACKED)
         packed["x"], packed["y"], packed["p"] = ev["x"], ev["y"], ev["p"]
-        packed["t"] = (ev["t"] - stamp // 1000 * 1000) // 1000
+        packed["t_lo"] = ev["t"] & 0xFFFFFFFF
+        packed["t_hi"] = ev["t"] >> 32
         blobs.append(packed.tobytes())
     assert topics["/evetac"]["payload_sha256"] == _sha(blobs)
 
@@ -317,7 +320,7 @@ def test_independent_reader_decodes_a_sim_episode(tmp_path: Path) -> None:
         ev = ep.read_events()
         c = topics["/evetac"]["checks"]
         assert int(c["t_abs_sum"]) == sum(int(v) for v in ev["t"])  # no int64 overflow
-        assert {k: int(v) for k, v in c["field_sums"].items() if k != "t"} == {
+        assert {k: int(v) for k, v in c["field_sums"].items() if k in ("x", "y", "p")} == {
             k: int(ev[k].sum(dtype=np.int64)) for k in ("x", "y", "p")
         }
         assert [json.loads(layout) for layout in c["layouts"]] == [EVENT_LAYOUT]

@@ -8,7 +8,7 @@ import pytest
 from mitas_data.episode import EpisodeReader, EpisodeWriter
 from mitas_data.errors import EpisodeWriteError, MissingStreamError
 
-from .conftest import T0, Written, write_synthetic
+from .conftest import T0, Written, rewrite, write_synthetic
 
 
 def test_lossless_streams_are_bit_exact(good_episode: Written) -> None:
@@ -162,38 +162,110 @@ def test_one_chunk_per_stream_with_its_own_compression(tmp_path) -> None:
         assert np.array_equal(ep.read_images("gelsight").frames, np.stack(w.images["gelsight"]))
 
 
-@pytest.mark.parametrize("stamp", [0, 999, 1_000_000_000, T0 + 123_456_789])
-@pytest.mark.parametrize("n", [0, 1, 50])
-def test_event_packets_serialise_exactly_like_protobuf(stamp: int, n: int) -> None:
+def _pointcloud(stamp: int, stride: int, blob: bytes, fields: tuple[tuple[str, int, str], ...]):
     from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
     from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 
-    from mitas_data.episode import EVENT_DTYPE, codec
+    ref = PointCloud(frame_id="evetac", point_stride=stride, data=blob)
+    ref.timestamp.seconds, ref.timestamp.nanos = divmod(stamp, 1_000_000_000)
+    ref.timestamp.SetInParent()
+    ref.pose.position.SetInParent()
+    ref.pose.orientation.w = 1.0
+    for name, offset, kind in fields:
+        ref.fields.add(name=name, offset=offset, type=PackedElementField.NumericType.Value(kind))
+    return ref
+
+
+def _random_events(stamp: int, n: int, *, whole_us: bool) -> np.ndarray:
+    from mitas_data.episode import EVENT_DTYPE
 
     rng = np.random.default_rng(n)
     ev = np.zeros(n, EVENT_DTYPE)
-    ev["t"] = stamp // 1000 * 1000 + np.sort(rng.integers(1, 99_000, n)) * 1000
+    if whole_us:
+        ev["t"] = stamp // 1000 * 1000 + np.sort(rng.integers(1, 99_000, n)) * 1000
+    else:
+        ev["t"] = stamp + np.sort(rng.integers(0, 99_999_999, n))
     ev["x"], ev["y"], ev["p"] = (
         rng.integers(0, 640, n),
         rng.integers(0, 480, n),
         rng.integers(0, 2, n),
     )
-    packed = np.empty(n, [("x", "<u2"), ("y", "<u2"), ("t", "<u4"), ("p", "u1")])
+    return ev
+
+
+@pytest.mark.parametrize("stamp", [0, 999, 1_000_000_000, T0 + 123_456_789])
+@pytest.mark.parametrize("n", [0, 1, 50])
+def test_event_packets_serialise_exactly_like_protobuf(stamp: int, n: int) -> None:
+    from mitas_data.episode import codec
+
+    ev = _random_events(stamp, n, whole_us=False)  # format 2 keeps every nanosecond
+    packed = np.empty(
+        n, [("t_lo", "<u4"), ("t_hi", "<i4"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")]
+    )
+    packed["t_lo"], packed["t_hi"] = ev["t"] & 0xFFFFFFFF, ev["t"] >> 32
     packed["x"], packed["y"], packed["p"] = ev["x"], ev["y"], ev["p"]
-    packed["t"] = (ev["t"] - stamp // 1000 * 1000) // 1000
-    ref = PointCloud(frame_id="evetac", point_stride=9, data=packed.tobytes())
-    ref.timestamp.seconds, ref.timestamp.nanos = divmod(stamp, 1_000_000_000)
-    ref.timestamp.SetInParent()
-    ref.pose.position.SetInParent()
-    ref.pose.orientation.w = 1.0
-    for name, offset, kind in (
-        ("x", 0, "UINT16"),
-        ("y", 2, "UINT16"),
-        ("t", 4, "UINT32"),
-        ("p", 8, "UINT8"),
-    ):
-        ref.fields.add(name=name, offset=offset, type=PackedElementField.NumericType.Value(kind))
+    fields = (
+        ("t_lo", 0, "UINT32"),
+        ("t_hi", 4, "INT32"),
+        ("x", 8, "UINT16"),
+        ("y", 10, "UINT16"),
+        ("p", 12, "UINT8"),
+    )
+    ref = _pointcloud(stamp, 13, packed.tobytes(), fields)
     fast = codec.encode_events(stamp, ev, frame_id="evetac")
     assert fast == ref.SerializeToString()
     t0, back = codec.decode_events(fast)
     assert t0 == stamp and np.array_equal(back, ev)
+    t1, span, stride = codec.scan_event_packet(memoryview(fast))
+    assert (t1, stride) == (stamp, 13) and fast[span[0] : span[1]] == packed.tobytes()
+
+
+@pytest.mark.parametrize("stamp", [999, T0 + 123_456_789])
+def test_format_1_event_packets_still_decode(stamp: int) -> None:
+    """Format 1 packed x u16, y u16, t u32 (µs after the floored stamp), p u8 in 9 bytes."""
+    from mitas_data.episode import codec
+
+    ev = _random_events(stamp, 40, whole_us=True)
+    packed = np.empty(len(ev), [("x", "<u2"), ("y", "<u2"), ("t", "<u4"), ("p", "u1")])
+    packed["x"], packed["y"], packed["p"] = ev["x"], ev["y"], ev["p"]
+    packed["t"] = (ev["t"] - stamp // 1000 * 1000) // 1000
+    fields = (("x", 0, "UINT16"), ("y", 2, "UINT16"), ("t", 4, "UINT32"), ("p", 8, "UINT8"))
+    data = _pointcloud(stamp, 9, packed.tobytes(), fields).SerializeToString()
+    t0, back = codec.decode_events(data)
+    assert t0 == stamp and np.array_equal(back, ev)
+    t1, span, stride = codec.scan_event_packet(memoryview(data))
+    assert (t1, stride) == (stamp, 9)
+    assert np.array_equal(codec.unpack_events(data[span[0] : span[1]], stride=9, stamp_ns=t1), ev)
+
+
+def test_reader_reads_a_format_1_episode(tmp_path, good_episode: Written) -> None:
+    """A file whose event packets use the format-1 layout (9 bytes, µs offsets) reads the same
+    events through the per-packet path, whole range and time ranges alike."""
+    import dataclasses
+
+    from mitas_data.episode import codec
+
+    fields = (("x", 0, "UINT16"), ("y", 2, "UINT16"), ("t", 4, "UINT32"), ("p", 8, "UINT8"))
+
+    def to_v1(stream, msg):
+        if stream != "evetac":
+            return msg
+        stamp, ev = codec.decode_events(msg.data)
+        packed = np.empty(len(ev), [("x", "<u2"), ("y", "<u2"), ("t", "<u4"), ("p", "u1")])
+        packed["x"], packed["y"], packed["p"] = ev["x"], ev["y"], ev["p"]
+        packed["t"] = (ev["t"] - stamp // 1000 * 1000) // 1000
+        data = _pointcloud(stamp, 9, packed.tobytes(), fields).SerializeToString()
+        return dataclasses.replace(msg, data=data)
+
+    def version_1(name, data):
+        return {**data, "format_version": "1.0"} if name == "mitas.episode" else data
+
+    old = rewrite(good_episode.path, tmp_path / "v1.mcap", message=to_v1, metadata=version_1)
+    want = good_episode.all_events()
+    assert np.all(want["t"] % 1000 == 0)  # format 1 keeps whole microseconds only
+    with EpisodeReader(old) as ep, EpisodeReader(good_episode.path) as new:
+        assert np.array_equal(ep.read_events(), want)
+        lo, hi = int(want["t"][len(want) // 3]), int(want["t"][2 * len(want) // 3])
+        assert np.array_equal(
+            ep.read_events(start_ns=lo, end_ns=hi), new.read_events(start_ns=lo, end_ns=hi)
+        )

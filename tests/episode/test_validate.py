@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from mitas_data.episode import spec
 from mitas_data.episode.validate import Problem, episode_files, validate_episode
 
 from .conftest import Written, rewrite, write_synthetic
@@ -54,7 +55,8 @@ def test_other_profile(tmp_path: Path, good_episode: Written) -> None:
 
 def test_newer_format_version(tmp_path: Path, good_episode: Written) -> None:
     def bump(name: str, data: dict[str, str]) -> dict[str, str]:
-        return {**data, "format_version": "2.0"} if name == "mitas.episode" else data
+        newer = f"{spec.FORMAT_MAJOR + 1}.0"
+        return {**data, "format_version": newer} if name == "mitas.episode" else data
 
     bad = rewrite(good_episode.path, tmp_path / "v2.mcap", metadata=bump)
     only(validate_episode(bad), "newer than this mitas reads")

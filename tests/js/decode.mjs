@@ -199,18 +199,26 @@ const HANDLERS = {
       const read = READERS[f.type];
       if (!read) throw new Error(`PointCloud field ${f.name}: unsupported type ${f.type}`);
       let sum = 0n;
-      for (let k = 0; k < n; k++) {
-        const v = read(view, k * stride + f.offset);
-        sum += v;
-        if (f.name === "t") {
-          // t = microseconds after the message stamp floored to a whole microsecond
-          const tAbs = (stamp / 1000n) * 1000n + v * 1000n;
-          tAbsSum += tAbs;
-          if (c.t_abs_min === undefined || tAbs < BigInt(c.t_abs_min)) c.t_abs_min = String(tAbs);
-          if (c.t_abs_max === undefined || tAbs > BigInt(c.t_abs_max)) c.t_abs_max = String(tAbs);
-        }
-      }
+      for (let k = 0; k < n; k++) sum += read(view, k * stride + f.offset);
       c.field_sums[f.name] = String(BigInt(c.field_sums[f.name] ?? "0") + sum);
+    }
+    // Absolute event time, ns: format 2 splits the int64 into t_lo (u32) and t_hi (i32);
+    // format 1 stores t as microseconds after the stamp floored to a whole microsecond.
+    const byName = Object.fromEntries(fields.map((f) => [f.name, f]));
+    const lo = byName.t_lo, hi = byName.t_hi, rel = byName.t;
+    for (let k = 0; k < n; k++) {
+      let tAbs;
+      if (lo && hi) {
+        const at = k * stride;
+        tAbs = READERS[lo.type](view, at + lo.offset) + (READERS[hi.type](view, at + hi.offset) << 32n);
+      } else if (rel) {
+        tAbs = (stamp / 1000n) * 1000n + READERS[rel.type](view, k * stride + rel.offset) * 1000n;
+      } else {
+        throw new Error("PointCloud has no event time fields");
+      }
+      tAbsSum += tAbs;
+      if (c.t_abs_min === undefined || tAbs < BigInt(c.t_abs_min)) c.t_abs_min = String(tAbs);
+      if (c.t_abs_max === undefined || tAbs > BigInt(c.t_abs_max)) c.t_abs_max = String(tAbs);
     }
     c.t_abs_sum = String(tAbsSum);
     c.empty_packets = (c.empty_packets ?? 0) + (n === 0 ? 1 : 0);
