@@ -16,3 +16,4 @@ __all__ = [
     "parse_pairs",
     "suggest_map",
 ]
+from .eventfiles import EVENT_FILE_SUFFIXES, convert_event_file  # noqa: F401
