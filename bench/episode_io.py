@@ -14,6 +14,8 @@ Figures:
   a flat-file write of the same input bytes is the reference.
 - reader, lossless streams (gelsight, evetac_frames, evetac): decoded MB/s against
   ``np.fromfile`` of a flat binary file holding exactly the decoded bytes, in the same run.
+  The target (≥ 0.5 of the reference) is for the streams stored uncompressed (gelsight and
+  evetac; ``evetac_frames`` is zstd by default): ``read_vs_raw`` is the worst of them.
 - reader, JPEG stream: decoded frames/s, × real time, and vs ``cv2.imdecode`` of the same bytes.
 - a breakdown of where write and read time goes (per second of data), to locate a missed target.
 
@@ -52,6 +54,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from mitas_data.episode import EpisodeInfo, EpisodeReader, EpisodeWriter, codec
+from mitas_data.episode.writer import DEFAULT_COMPRESSION
 
 MB = 1e6
 TARGET_HEADROOM = 10.0
@@ -327,6 +330,7 @@ def main() -> None:
     # --- read: lossless streams vs flat files of the same bytes -------------------------------
     read: dict[str, dict[str, float]] = {}
     sum_ep = sum_raw = 0.0
+    plain = [s for s in LOSSLESS if s not in DEFAULT_COMPRESSION]  # stored uncompressed
     with EpisodeReader(ep_path) as ep:
         for stream in LOSSLESS:
             arr = read_lossless(ep, stream)
@@ -342,7 +346,8 @@ def main() -> None:
             dtype, nbytes = arr.dtype, arr.nbytes
             t_ep, _ = best_of(args.repeat, partial(read_lossless, ep, stream))
             t_raw, _ = best_of(args.repeat, partial(np.fromfile, flat, dtype))
-            sum_ep, sum_raw = sum_ep + t_ep, sum_raw + t_raw
+            if stream in plain:
+                sum_ep, sum_raw = sum_ep + t_ep, sum_raw + t_raw
             read[stream] = {
                 "MB": nbytes / MB,
                 "MBps": nbytes / MB / t_ep,
@@ -350,7 +355,8 @@ def main() -> None:
                 "vs_raw": t_raw / t_ep,
                 **reader_breakdown(ep, stream),
             }
-        read_vs_raw = sum_raw / sum_ep
+        together = sum_raw / sum_ep
+        read_vs_raw = min(read[s]["vs_raw"] for s in plain)
         for stream, r in read.items():
             say(
                 f"read {stream:14s} {r['MBps']:7.0f} MB/s  raw file {r['raw_MBps']:7.0f} MB/s  "
@@ -358,8 +364,10 @@ def main() -> None:
                 f"{r['decode_s']:.2f} s, stack {r['concat_s']:.2f} s)"
             )
         say(
-            f"read lossless streams together: {read_vs_raw:.2f} of the raw reference "
-            f"(target >= {TARGET_READ_VS_RAW:g})"
+            f"read uncompressed streams ({', '.join(plain)}): worst {read_vs_raw:.2f}, together "
+            f"{together:.2f} of the raw reference (target >= {TARGET_READ_VS_RAW:g}); "
+            + ", ".join(f"{s} {DEFAULT_COMPRESSION[s]}" for s in LOSSLESS if s not in plain)
+            + " (compressed, no target)"
         )
 
         # --- read: JPEG stream ------------------------------------------------------------------
@@ -418,6 +426,7 @@ def main() -> None:
         "write_breakdown_s_per_s": breakdown,
         "read": read,
         "read_vs_raw": read_vs_raw,
+        "read_uncompressed_together": together,
         "jpeg_read": jpeg,
         "read_amplification": amp,
         "what_if": whatif,
