@@ -1,4 +1,5 @@
-"""``mitas eval RUN``: offline metrics (``--data``) or closed-loop sim success (``--sim``)."""
+"""``mitas eval RUN``: offline metrics (``--data``), closed-loop sim success (``--sim``) or
+closed-loop rollouts on a rig (``--rig FILE.toml``)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,13 @@ def evaluate(
     sim: Annotated[
         bool, typer.Option("--sim", help="Closed-loop rollouts in the simulated rig.")
     ] = False,
+    rig: Annotated[
+        Path | None,
+        typer.Option("--rig", help="Closed-loop rollouts on the rig of this config (TOML)."),
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option(help="Seconds per rollout on a rig (--rig).")
+    ] = None,
     task: Annotated[str, typer.Option(help="Sim task for --sim.")] = "key_insertion",
     episodes: Annotated[int, typer.Option(min=1, help="Rollouts for --sim.")] = 10,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Where results go.")] = None,
@@ -35,13 +43,19 @@ def evaluate(
     ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace existing rollout files.")] = False,
 ) -> None:
-    """Evaluate a trained policy: action MSE per dimension (--data) or success rate (--sim)."""
+    """Evaluate a trained policy: action MSE per dimension (--data), success rate (--sim), or
+    closed-loop rollouts on a rig, each recorded as an episode (--rig FILE.toml)."""
     if threads is not None:
         import torch
 
         torch.set_num_threads(threads)
+    if rig is not None:
+        if sim or data:
+            raise UsageError("give exactly one of --data PATH..., --sim and --rig FILE.toml")
+        _eval_rig(run, rig, episodes, out, duration, n_act, flow_steps, seed, threads, overwrite)
+        return
     if sim == bool(data):
-        raise UsageError("give exactly one of --data PATH... and --sim")
+        raise UsageError("give exactly one of --data PATH..., --sim and --rig FILE.toml")
     if data:
         from mitas_data.evaluate import DIMS, evaluate_offline
 
@@ -100,6 +114,53 @@ def evaluate(
         highlight=False,
     )
     console.print(f"rollouts and eval_sim.json: {target_dir}", highlight=False)
+
+
+def _eval_rig(
+    run: Path,
+    rig: Path,
+    episodes: int,
+    out: Path | None,
+    duration: float | None,
+    n_act: int,
+    flow_steps: int,
+    seed: int,
+    threads: int | None,
+    overwrite: bool,
+) -> None:
+    import contextlib
+    import sys
+
+    from mitas_data.rig import load_rig_config
+    from mitas_data.rig.policy import evaluate_rig
+    from mitas_data.rig.teleop import KeyInput
+
+    from .record import render_episode
+
+    config = load_rig_config(rig)
+    target = out or run / f"eval_rig_{config.name}"
+    with contextlib.ExitStack() as stack:
+        keys = stack.enter_context(KeyInput(sys.stdin.fileno())) if sys.stdin.isatty() else None
+        res = evaluate_rig(
+            run,
+            config,
+            episodes=episodes,
+            out=target,
+            duration_s=duration,
+            keys=keys,
+            n_act=n_act,
+            flow_steps=flow_steps,
+            seed=seed,
+            threads=threads or 1,
+            overwrite=overwrite,
+            on_episode=render_episode,
+            status=lambda msg: console.print(f"[dim]{msg}[/]", highlight=False),
+        )
+    console.print(
+        f"success {res.successes}/{len(res.episodes)} ({res.known} outcome(s) known) on rig "
+        f"{config.name}; rollouts and eval_rig.json: {target}",
+        highlight=False,
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -1,15 +1,21 @@
-"""``mitas record --rig sim``: record episodes from a rig (the simulated rig for now)."""
+"""``mitas record --rig sim|FILE.toml``: record episodes from the simulated rig or a rig config."""
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+from rich.table import Table
 
 from mitas_data.errors import UsageError
 
-from .._console import console, progress_bar
+from .._console import console, err_console, progress_bar
+
+if TYPE_CHECKING:
+    from mitas_data.rig import RigEpisode
 
 
 def _task_list() -> str:
@@ -31,16 +37,35 @@ def record(
         int, typer.Option(help="Seed of the first episode; the same seed gives the same files.")
     ] = 0,
     overwrite: Annotated[bool, typer.Option(help="Replace existing episode files.")] = False,
+    duration: Annotated[
+        float | None,
+        typer.Option(help="Seconds per episode (rig config); required without a terminal."),
+    ] = None,
+    keys: Annotated[
+        bool | None,
+        typer.Option(
+            "--keys/--no-keys",
+            help="Episode control keys (default: when stdin is a terminal): space start/stop, "
+            "y success, n failure, x discard, q quit.",
+        ),
+    ] = None,
+    view: Annotated[
+        str | None,
+        typer.Option(help="Live Rerun view (rig config): 'spawn', 'serve' or a FILE.rrd."),
+    ] = None,
 ) -> None:
     """Record episodes from a rig (default: the simulated rig).
 
     With --rig sim, a scripted expert with privileged state acts in the simulated rig and every
-    sensor stream is rendered at its own rate.
+    sensor stream is rendered at its own rate. With --rig FILE.toml, the devices of the rig
+    config are recorded live (examples/rigs/dry-run.toml runs on any machine); Ctrl-C finishes
+    the current episode cleanly.
     """
     if rig != "sim":
-        raise UsageError(
-            f"rig {rig!r}: only the simulated rig ('--rig sim') is available in this version"
-        )
+        _record_rig(Path(rig), out, episodes, duration, overwrite, keys, view, task)
+        return
+    if duration is not None or view is not None:
+        raise UsageError("--duration and --view apply to a rig config, not to --rig sim")
     from mitas_data.sim import record_sim
 
     with progress_bar() as bar:
@@ -59,6 +84,77 @@ def record(
         console.print(f"  {r.path}  {r.duration_s:.1f} s  {mark}", highlight=False)
     console.print(
         f"recorded {len(results)} episode(s) in {out}; expert success {ok}/{len(results)}"
+    )
+
+
+def _record_rig(
+    rig: Path,
+    out: Path,
+    episodes: int,
+    duration: float | None,
+    overwrite: bool,
+    keys: bool | None,
+    view: str | None,
+    task: str | None,
+) -> None:
+    from mitas_data.rig import load_rig_config, record_rig
+    from mitas_data.rig.teleop import KeyInput
+
+    if task is not None:
+        raise UsageError("--task is for --rig sim; a rig config names its task")
+    config = load_rig_config(rig)
+    use_keys = sys.stdin.isatty() if keys is None else keys
+    with contextlib.ExitStack() as stack:
+        key_input = stack.enter_context(KeyInput(sys.stdin.fileno())) if use_keys else None
+        observers = []
+        if view is not None:
+            from mitas_data.rig.view import LiveView
+
+            observers.append(stack.enter_context(LiveView(view, name=config.name)).offer)
+        results = record_rig(
+            config,
+            out,
+            episodes=episodes,
+            duration_s=duration,
+            keys=key_input,
+            overwrite=overwrite,
+            observers=observers,
+            status=lambda msg: err_console.print(f"[dim]{msg}[/]", highlight=False),
+            on_episode=render_episode,
+        )
+    kept = [r for r in results if not r.discarded]
+    console.print(f"recorded {len(kept)} episode(s) in {out} from rig {config.name}")
+
+
+def render_episode(ep: RigEpisode) -> None:
+    """The end-of-episode table: per stream, messages written and dropped."""
+    if ep.discarded:
+        console.print(f"episode {ep.index} discarded ({ep.duration_s:.1f} s)")
+        return
+    mark = {True: "[green]success[/]", False: "[red]failure[/]", None: "outcome unknown"}
+    table = Table(
+        title=f"{ep.path}  {ep.duration_s:.1f} s  {mark[ep.success]}  ({ep.stop_reason})",
+        box=None,
+    )
+    for col in ("stream", "written", "dropped (queue)", "dropped (sensor)", "rate Hz"):
+        table.add_column(col, justify="left" if col == "stream" else "right")
+    for name, st in ep.streams.items():
+        rate = st.written / ep.duration_s if ep.duration_s > 0 else 0.0
+        style = "red" if st.dropped else ""
+        table.add_row(
+            name,
+            str(st.written),
+            str(st.dropped_queue),
+            str(st.dropped_sensor),
+            f"{rate:.1f}",
+            style=style,
+        )
+    console.print(table)
+    peak = max(ep.queue_peak.values(), default=0.0)
+    console.print(
+        f"  queue peak {peak:.0%}, writer CPU {ep.writer_cpu_s / max(ep.duration_s, 1e-9):.0%} "
+        f"of one core, clipped actions {ep.clipped}, late control steps {ep.late_steps}",
+        highlight=False,
     )
 
 

@@ -37,7 +37,7 @@ def require(module: str, *, device: str, extra: str) -> ModuleType:
         return importlib.import_module(module)
     except ImportError as err:
         raise DeviceError(
-            f"the driver module {module!r} is not installed ({err})",
+            f"the driver module {module!r} is not installed ({err}); install mitas[{extra}]",
             device=device,
             hint=f"pip install 'mitas[{extra}]'",
         ) from err

@@ -26,7 +26,7 @@ import re
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,10 +47,12 @@ _EPISODE_RE = re.compile(r"^episode_(\d{6})\.mcap(\.partial)?$")
 
 @dataclass(frozen=True, slots=True)
 class StreamStats:
-    """One stream of one episode: messages written, samples dropped because the queue was
-    full or lost on the sensor side."""
+    """One stream of one episode: samples the source produced, messages written, samples
+    dropped because the queue was full (``produced = written + dropped_queue``) or lost on the
+    sensor side before they were produced."""
 
     written: int
+    produced: int = 0
     dropped_queue: int = 0
     dropped_sensor: int = 0
 
@@ -283,8 +285,9 @@ def record_rig(
     duration_s: float | None = None,
     keys: KeyInput | None = None,
     overwrite: bool = False,
+    first_index: int | None = None,
     status: StatusFn | None = None,
-    observers: list[Observer] | None = None,
+    observers: Sequence[Observer] | None = None,
     teleop: Any = None,
     operator: str | None = None,
     extra: dict[str, str] | None = None,
@@ -297,8 +300,8 @@ def record_rig(
     after ``duration_s``); without, episodes run back to back for ``duration_s`` each (required
     then). ``teleop`` replaces the config's (e.g. a policy); ``write_delay_s`` slows the writer
     per message (for tests and benchmarks of the drop accounting). Files are
-    ``episode_NNNNNN.mcap``, numbered after the highest already in ``out_dir`` (from 0 with
-    ``overwrite``).
+    ``episode_NNNNNN.mcap``, numbered from ``first_index`` (default: after the highest already
+    in ``out_dir``, or from 0 with ``overwrite``).
     """
     if episodes < 1:
         raise UsageError(f"episodes must be >= 1, got {episodes}")
@@ -334,7 +337,7 @@ def record_rig(
     obs = getattr(teleop, "observe", None)
     if obs is not None:
         session.observers.append(obs)
-    index = 0 if overwrite else first_free_index(out)
+    index = first_free_index(out) if first_index is None and not overwrite else first_index or 0
     results: list[RigEpisode] = []
     with _sigint_finishes(session.interrupt):
         while len([r for r in results if not r.discarded]) < episodes:
@@ -517,6 +520,7 @@ def _run(
         for name in f.produced:
             streams[name] = StreamStats(
                 written=writer.counts.get(name, 0),
+                produced=f.produced[name],
                 dropped_queue=f.dropped.get(name, 0),
                 dropped_sensor=drops.get(name, 0),
             )

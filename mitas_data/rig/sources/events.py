@@ -147,10 +147,13 @@ class EventFileSource(_EventSource):
 
     def open(self, clock: HostClock) -> None:
         self._clock = clock
-        self._t0_mono = time.monotonic_ns()
-        self._t0 = clock.to_host(self._t0_mono)  # whole µs (the clock offset is)
-        self._t0 -= self._t0 % 1000
+        self._t0_mono = -1  # the replay starts at the first read (when the recorder starts)
         self._cursor = 0  # relative ns replayed so far
+
+    def _start(self) -> None:
+        self._t0_mono = time.monotonic_ns()
+        self._t0_mono -= self._t0_mono % 1000
+        self._t0 = self._clock.to_host(self._t0_mono)  # whole µs (the clock offset is)
         self._start_packets(self._t0)
 
     def _slice(self, a: int, b: int) -> np.ndarray:
@@ -173,6 +176,8 @@ class EventFileSource(_EventSource):
         if self._done:
             time.sleep(0.01)
             return []
+        if self._t0_mono < 0:
+            self._start()
         sleep_until(time.monotonic_ns() + round(REPLAY_TICK_S * 1e9))
         now = time.monotonic_ns()
         rel = now - self._t0_mono

@@ -1,6 +1,6 @@
 """Dry-run camera sources: a video file or an image folder played as a live camera, paced at
-its rate. A frame whose time has passed before it was read is skipped and counted (the camera
-drops it), exactly as a real camera skips frames when the host is late."""
+its rate. Like a camera driver, the source holds ``buffer_frames`` (default 4) frames: a reader
+that falls further behind loses the oldest, and each lost frame is counted as a sensor drop."""
 
 from __future__ import annotations
 
@@ -39,6 +39,9 @@ class _PacedFrames:
         self.model = t.get("model", str, default_model)
         self.serial = t.get("serial", str, str(self.path))
         self.mm_per_px = t.opt("mm_per_px", float)
+        self.buffer = t.get("buffer_frames", int, 4)
+        if self.buffer < 0:
+            raise t.error("buffer_frames", f"must be >= 0, got {self.buffer}")
         t.check_unknown()
         self.device = f"{cfg.name} ({self.model}, {self.path})"
         self._stamper = Stamper()
@@ -80,7 +83,7 @@ class _PacedFrames:
         self._pending: np.ndarray | None = first
         self._shape = first.shape[:2]
         self._clock = clock
-        self._t0 = time.monotonic_ns()
+        self._t0 = -1  # the pacing starts at the first read (when the recorder starts)
 
     def _next(self) -> np.ndarray | None:
         bgr = self._frame()
@@ -100,13 +103,16 @@ class _PacedFrames:
         if self._done:
             time.sleep(0.01)
             return []
+        if self._t0 < 0:
+            self._t0 = time.monotonic_ns()
         due = self._t0 + self._index * self._period_ns
         sleep_until(due)
         now = time.monotonic_ns()
         if now < due:
             return []
-        late = (now - due) // self._period_ns  # frames whose time has already passed
-        for _ in range(int(late)):
+        # frames whose time has passed beyond the driver's buffer are lost, as on a camera
+        late = (now - due) // self._period_ns - self.buffer
+        for _ in range(max(0, int(late))):
             if not self._advance_skip():
                 return []
         frame = self._pending if self._pending is not None else self._next()
