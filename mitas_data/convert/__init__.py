@@ -1,6 +1,14 @@
 """Converters between mitas episodes and other recording formats (ROS bags, ...)."""
 
-from .rosbag import ConvertOptions, ConvertResult, TopicStats, convert_bag, inspect, suggest_map
+from .rosbag import (
+    ConvertOptions,
+    ConvertResult,
+    TopicStats,
+    convert_bag,
+    convert_bag_episodes,
+    inspect,
+    suggest_map,
+)
 from .topicmap import StreamOptions, TopicMap, dump_map, load_map, parse_pairs
 
 __all__ = [
@@ -10,6 +18,7 @@ __all__ = [
     "TopicMap",
     "TopicStats",
     "convert_bag",
+    "convert_bag_episodes",
     "dump_map",
     "inspect",
     "load_map",

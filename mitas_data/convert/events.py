@@ -113,9 +113,9 @@ class EventPacketDecoder:
     The EVT 3.0 state (row, time base, clock wraps) runs on from packet to packet. Sensor time
     is mapped onto the host clock with one offset, fixed at the first packet whose time is known
     (its header stamp = its first event), so event spacing is the sensor's. A packet's publish
-    time is its first event's time; a packet without events gets 1 ns before its last known
-    time (its header stamp while no time is known), or 1 ns after the previous packet, so
-    publish times strictly increase.
+    time is 1 µs before its first event (before its last known time if it holds no event; its
+    header stamp while no time is known), or 1 ns after the previous packet's if that is later:
+    packets cut inside a burst of one µs then still get strictly increasing publish times.
     """
 
     def __init__(self) -> None:
@@ -146,14 +146,9 @@ class EventPacketDecoder:
             events["t"] = t_us * 1000 + (self.offset_ns or 0)
         events["x"], events["y"], events["p"] = x, y, p != 0
         if len(events):
-            pub = int(events["t"][0])
-            if self.last_pub is not None and pub <= self.last_pub:
-                raise DataError(
-                    f"evt3 packet starts at {pub} ns, not after the previous packet "
-                    f"({self.last_pub} ns)"
-                )
+            pub = int(events["t"][0]) - 1000
         elif now_us is not None and self.offset_ns is not None:
-            pub = now_us * 1000 + self.offset_ns - 1  # the next event may come at now_us
+            pub = now_us * 1000 + self.offset_ns - 1000  # the next event may come at now_us
         else:
             pub = stamp_ns
         if self.last_pub is not None and pub <= self.last_pub:

@@ -160,11 +160,15 @@ def suggest_map(topics: list[TopicStats], encodings: Mapping[str, str]) -> dict[
     mono_event = [
         s for s in images if encodings.get(s.topic) in ("mono8", "8UC1") and "evetac" in s.topic
     ]
-    take("evetac", [s for s in topics if s.msgtype == m.EVENT_ARRAY], "evetac", "event", "dvs")
+    events = [s for s in topics if s.msgtype in (m.EVENT_ARRAY, m.EVENT_PACKET)]
+    take("evetac", events, "evetac", "event", "dvs")
     take("evetac_frames", mono_event)
     take("gelsight", images, "gelsight", "tactile", "gs_")
     take("wrist", images, "wrist", "color", "rgb", "camera")
     take("ee_pose", [s for s in topics if s.msgtype == m.POSE_STAMPED], "ee", "pose")
+    take("ee_pose", [s for s in topics if s.msgtype == m.TRANSFORM_STAMPED], "ee", "hand")
+    take("gripper", [s for s in topics if s.msgtype == m.JOINT_STATE], "gripper", "finger")
+    take("gripper", [s for s in topics if s.msgtype in (m.FLOAT32, m.FLOAT64)], "gripper")
     take("action", [s for s in topics if s.msgtype == m.TWIST_STAMPED], "action", "delta")
     return out
 
@@ -436,6 +440,12 @@ class _Conversion:
             )
         self.last_pub[stream] = pub
 
+    def skip(self, stream: str, raw: bytes) -> None:
+        """A message between episodes: evt3 packets are still decoded (their state runs on)."""
+        if self.conns[stream].msgtype == m.EVENT_PACKET:
+            packet: Any = self.reader.deserialize(raw, m.EVENT_PACKET)
+            self.packets.decode(packet, m.stamp_ns(packet))
+
     def write(
         self, w: EpisodeWriter, stream: str, log: int, picked: Any, actions: m.ActionDeriver | None
     ) -> int:
@@ -597,6 +607,7 @@ def convert_bag_episodes(
                         continue
                     seg = tracker.message(log)
                     if seg is None:
+                        conv.skip(stream, picked)
                         continue
                     if seg != current or writer is None:
                         if writer is not None and current is not None:

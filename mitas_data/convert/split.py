@@ -39,6 +39,7 @@ class SegmentTracker:
             self.opened += 1
         else:
             self.current = None
+        self._prev = None  # a pause before a marker splits nothing
 
     def message(self, t_ns: int) -> int | None:
         """A mapped stream's message at log time ``t_ns``: its episode, or None."""
