@@ -202,13 +202,13 @@ class SimEnv:
         out["gripper"].append((t, np.array([width, st.grip_n])))
 
     def _render_wrist(self, st: Tick) -> np.ndarray:
-        u, v, th = st.in_hand
-        du, dv, dth = st.shear
+        # The held object is drawn at the task's nominal grasp, never at ``st.in_hand``: the
+        # camera cannot see inside the grasp, so the in-hand pose is tactile-only (SIM.md).
         return self._camera.render(
             st.ee,
             self.task.polygons(),
             self.task.outline(),
-            (u + du, v + dv, th + dth),
+            self.task.nominal_in_hand,
             self._obj_top,
             self._rng,
         )

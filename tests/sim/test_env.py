@@ -116,6 +116,26 @@ def test_in_hand_yaw_rotates_the_imprint() -> None:
     assert np.abs(imgs[0] - np.flipud(imgs[1])).mean() < np.abs(imgs[0] - imgs[1]).mean()
 
 
+@pytest.mark.parametrize(
+    ("task", "poses"),
+    [
+        ("key_insertion", ((1.5, -0.8, math.radians(-11)), (6.5, 0.9, math.radians(10)))),
+        ("wiping", ((-2.5, 0.4, math.radians(-9)), (2.5, -0.4, math.radians(9)))),
+    ],
+)
+def test_in_hand_pose_reaches_gelsight_but_not_the_wrist_camera(task: str, poses: tuple) -> None:
+    """SIM.md: the camera cannot see inside the grasp, so the in-hand pose is tactile-only."""
+    env = make_env(task, seed=0)
+    wrist, gel = [], []
+    for pose in poses:
+        env.reset(seed=5, in_hand=pose)
+        r = env.step(np.zeros(4))
+        wrist.append(np.stack([img for _, img in r.samples["wrist"]]))
+        gel.append(np.stack([img for _, img in r.samples["gelsight"]]))
+    assert np.array_equal(wrist[0], wrist[1])
+    assert np.abs(gel[0].astype(int) - gel[1]).mean() > 1.0
+
+
 def _episode_arrays(task: str, seed: int, steps: int) -> list[np.ndarray]:
     env = make_env(task, seed=123)
     r = env.reset(seed=seed)

@@ -84,6 +84,10 @@ class Task(ABC):
     name: str = ""
     description: str = ""
     max_steps: int = 150
+    #: In-hand pose (u, v mm, theta rad) the wrist camera draws the held object at: the grasp
+    #: itself is hidden from the camera (SIM.md), so the randomised in-hand pose and its shear
+    #: reach a policy only through the tactile sensors.
+    nominal_in_hand: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __init__(self, *, grip_n: float, dt_s: float, grasp: GraspConfig | None = None) -> None:
         self.grasp = grasp or GraspConfig()

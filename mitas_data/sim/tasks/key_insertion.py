@@ -42,6 +42,7 @@ def _rect(x: float, y0: float, y1: float, z0: float, z1: float) -> np.ndarray:
 
 class KeyInsertion(Task):
     name = "key_insertion"
+    nominal_in_hand = (4.0, 0.0, 0.0)  # centre of the reset distribution
     description = (
         "insert a key into a lock; in-hand offset/yaw seen only by GelSight, rim catches and "
         "pin clicks in the events"
@@ -75,9 +76,10 @@ class KeyInsertion(Task):
         self.catches = 0
         self.max_depth = 0.0
         self.slipped_out = False
-        # start: tip 60-100 mm before the wall, offset from the lock
+        # start: tip 60-100 mm before the wall, offset from the lock (placed for the nominal
+        # grasp, so the start pose says nothing about the in-hand pose)
         yaw = float(rng.uniform(-0.15, 0.15))
-        tx, ty = self._tip_offset(yaw, in_hand)
+        tx, ty = self._tip_offset(yaw, self.nominal_in_hand)
         gap = float(rng.uniform(60, 100))
         self.ee = (
             WALL_X_MM - gap - tx,

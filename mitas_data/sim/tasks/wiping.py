@@ -98,7 +98,7 @@ class Wiping(Task):
         self.slip_rad = 0.0
         self._sliding = False
         yaw = float(rng.uniform(-0.12, 0.12))
-        fx, fy = self._face_offset(yaw, in_hand)
+        fx, fy = self._face_offset(yaw, self.nominal_in_hand)  # says nothing of the grasp
         self.ee = (
             BOARD_X_MM - float(rng.uniform(50, 90)) - fx,
             self.line[1] + float(rng.uniform(-30, 10)) - fy,
