@@ -1,6 +1,6 @@
-"""``mitas convert BAG... -o OUT``: ROS 1 / ROS 2 bags into mitas episodes, one bag each.
+"""``mitas convert SOURCE... -o OUT``: ROS 1 / ROS 2 bags and event files into mitas episodes.
 
-Register in ``mitas_cli/main.py`` with ``convert.register(app)``.
+Sources run in parallel (``--jobs``) through :func:`mitas_data.convert.batch.convert_many`.
 """
 
 from __future__ import annotations
@@ -14,37 +14,45 @@ from rich.table import Table
 
 from mitas_data.convert import (
     ConvertOptions,
-    ConvertResult,
     TopicMap,
-    convert_bag,
     dump_map,
     inspect,
     load_map,
     parse_pairs,
 )
-from mitas_data.errors import MitasError, UsageError
+from mitas_data.convert.batch import (
+    EventFileOptions,
+    Progress,
+    convert_many,
+    default_jobs,
+    episode_name,
+    is_event_file,
+    source_paths,
+)
+from mitas_data.errors import UsageError
 
 from .._console import console, err_console, progress_bar
 
 
-def bag_paths(paths: list[Path]) -> list[Path]:
-    """Expand arguments: ``.bag`` files and ROS 2 bag folders as given; other folders into the
-    bags they hold (sorted)."""
-    out: list[Path] = []
-    for p in paths:
-        if p.is_dir() and not (p / "metadata.yaml").exists():
-            found = sorted(p.rglob("*.bag")) + sorted(m.parent for m in p.rglob("metadata.yaml"))
-            if not found:
-                raise UsageError(f"no bags under {p}")
-            out += sorted(found)
-        else:
-            out.append(p)
+def parse_images(pairs: list[str]) -> dict[str, Path]:
+    """``["wrist=video.mp4", ...]`` → stream → path."""
+    out: dict[str, Path] = {}
+    for pair in pairs:
+        name, sep, path = pair.partition("=")
+        if not sep or not name.strip() or not path.strip():
+            raise UsageError(f"expected STREAM=PATH, got {pair!r}", hint="--images wrist=cam.mp4")
+        out[name.strip()] = Path(path.strip())
     return out
 
 
-def episode_name(bag: Path) -> str:
-    """Output file name of a bag: its stem (``run3.bag`` → ``run3.mcap``, folder ``run3/`` too)."""
-    return (bag.stem if bag.suffix == ".bag" else bag.name) + ".mcap"
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    """``"640x480"`` → (640, 480)."""
+    if text is None:
+        return None
+    w, sep, h = text.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit() or int(w) < 1 or int(h) < 1:
+        raise UsageError(f"expected WIDTHxHEIGHT, got {text!r}", hint="--sensor-size 640x480")
+    return int(w), int(h)
 
 
 def _inspect(bags: list[Path], out: Path | None) -> None:
@@ -72,8 +80,11 @@ def _inspect(bags: list[Path], out: Path | None) -> None:
 
 
 def convert(
-    bags: Annotated[
-        list[Path], typer.Argument(help="Bags: .bag files, ROS 2 bag folders, folders of bags.")
+    sources: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Bags (.bag files, ROS 2 bag folders), event files, or folders of them."
+        ),
     ],
     out: Annotated[
         Path | None,
@@ -92,47 +103,75 @@ def convert(
     control_rate: Annotated[
         float | None, typer.Option(help="Rate of actions derived from poses, Hz.")
     ] = None,
+    split_topic: Annotated[
+        str | None,
+        typer.Option(
+            help="std_msgs/Bool or Empty topic marking episode starts (Bool false: ends)."
+        ),
+    ] = None,
+    split_gap: Annotated[
+        float | None,
+        typer.Option(help="Start a new episode where all mapped streams pause longer, s."),
+    ] = None,
+    jobs: Annotated[
+        int | None,
+        typer.Option("--jobs", "-j", help="Parallel conversions (default min(4, CPUs))."),
+    ] = None,
+    images: Annotated[
+        list[str] | None,
+        typer.Option("--images", help="Event files: STREAM=PATH image source, repeatable."),
+    ] = None,
+    sensor_size: Annotated[
+        str | None, typer.Option(help="Event files: sensor WIDTHxHEIGHT in px.")
+    ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace existing episodes.")] = False,
 ) -> None:
-    """Convert ROS bags into mitas episodes (one per bag); each is validated afterwards, and
-    failed bags are listed while the others convert."""
-    paths = bag_paths(bags)
+    """Convert ROS bags and event files into mitas episodes (one per source, or split by a
+    topic or time gaps); each is validated afterwards, and failed sources are listed while the
+    others convert."""
+    paths = source_paths(sources)
     if do_inspect:
-        _inspect(paths, out)
+        bags = [p for p in paths if not is_event_file(p)]
+        if not bags:
+            raise UsageError("--inspect lists the topics of bags; no bag given")
+        _inspect(bags, out)
         return
     if out is None:
         raise UsageError("give the output folder with -o OUT")
+    if jobs is not None and jobs < 1:
+        raise UsageError(f"--jobs must be >= 1, got {jobs}")
     tmap = load_map(map_file) if map_file is not None else TopicMap()
     tmap = tmap.merged(parse_pairs(topic or []))
-    if not tmap.streams:
-        raise UsageError(
-            "no streams mapped", hint="give --topic STREAM=TOPIC or --map; see --inspect"
-        )
-    names = [episode_name(b) for b in paths]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise UsageError(f"several bags would become {', '.join(dupes)}")
-    done: list[ConvertResult] = []
-    failed: list[tuple[Path, str]] = []
+    opts = ConvertOptions(
+        control_rate_hz=control_rate,
+        overwrite=overwrite,
+        split_topic=split_topic,
+        split_gap_s=split_gap,
+    )
+    events = EventFileOptions(parse_images(images or []) or None, parse_size(sensor_size))
     with progress_bar() as progress:
-        files = progress.add_task("bags", total=len(paths))
-        for index, (bag, name) in enumerate(zip(paths, names, strict=True)):
-            task = progress.add_task(f"  {bag.name}", total=None)
+        n_jobs = min(jobs or default_jobs(), len(paths))
+        files = progress.add_task(f"sources ({n_jobs} at a time)", total=len(paths))
+        bars: dict[int, TaskID] = {}
+        ended: set[int] = set()
 
-            def step(n: int, total: int, task: TaskID = task) -> None:
-                progress.update(task, completed=n, total=total)
+        def show(p: Progress) -> None:
+            if p.index in ended:
+                return
+            if p.finished:
+                ended.add(p.index)
+                if p.index in bars:
+                    progress.remove_task(bars.pop(p.index))
+                progress.advance(files)
+                return
+            if p.index not in bars:
+                bars[p.index] = progress.add_task(f"  {p.source.name}", total=p.total)
+            progress.update(bars[p.index], completed=p.done, total=p.total)
 
-            opts = ConvertOptions(
-                episode_index=index, control_rate_hz=control_rate, overwrite=overwrite
-            )
-            try:
-                done.append(convert_bag(bag, out / name, tmap, options=opts, on_message=step))
-            except MitasError as err:
-                why = err.render().removeprefix(f"{bag}: ").removeprefix(f"{bag}, ")
-                failed.append((bag, why + (f" (hint: {err.hint})" if err.hint else "")))
-            progress.remove_task(task)
-            progress.advance(files)
-    for r in done:
+        batch = convert_many(
+            paths, out, tmap, options=opts, events=events, jobs=jobs, on_progress=show
+        )
+    for r in batch.results:
         mb = r.bytes_in / 1e6
         status = "[green]ok[/]" if not r.problems else "[yellow]invalid[/]"
         console.print(
@@ -143,11 +182,16 @@ def convert(
         )
         for p in r.problems:
             err_console.print(f"  {p}", highlight=False)
-    for bag, why in failed:
-        err_console.print(f"[bold red]failed[/] {bag}: {why}", highlight=False)
-    valid = sum(1 for r in done if not r.problems)
-    console.print(f"{valid} of {len(paths)} bag(s) converted into valid episodes", highlight=False)
-    if valid < len(paths):
+    for f in batch.failures:
+        hint = f" (hint: {f.hint})" if f.hint else ""
+        err_console.print(f"[bold red]failed[/] {f.path}: {f.render()}{hint}", highlight=False)
+    valid = sum(1 for r in batch.results if not r.problems)
+    console.print(
+        f"{valid} valid episode(s) from {len(paths) - len(batch.failures)} of {len(paths)} "
+        f"source(s); {len(batch.failures)} failed",
+        highlight=False,
+    )
+    if not batch.ok:
         raise typer.Exit(code=1)
 
 

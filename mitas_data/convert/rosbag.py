@@ -520,8 +520,9 @@ def _wrap(
     """An error while converting one message, as a DataError naming bag, topic and time."""
     if isinstance(err, MitasError):
         if err.path is None or err.path == bag or err.path.name.startswith(out.stem):
+            prefix = f"topic {conn.topic}: "
             return DataError(
-                f"topic {conn.topic}: {err.message}",
+                prefix + err.message.removeprefix(prefix),
                 path=bag,
                 stream=stream,
                 time_ns=log,
