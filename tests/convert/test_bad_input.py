@@ -7,6 +7,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
+from rosbags.typesys import get_types_from_msg
 
 from mitas_data.convert import convert_bag, load_map, parse_pairs
 from mitas_data.convert.events import parse_event_array_cdr, parse_event_array_ros1
@@ -149,3 +153,32 @@ def test_event_array_fast_path_matches_rosbags(ros2: bool) -> None:
                 (parse_event_array_cdr if ros2 else parse_event_array_ros1)(
                     raw[: len(raw) - 3 if n else 20]
                 )
+
+
+@pytest.mark.parametrize("storage", ["ros1", "sqlite3", "mcap"])
+def test_unknown_message_type_names_topic_and_type(storage: str, tmp_path: Path) -> None:
+    """A lab's own message type (its definition only in the bag) mapped onto a stream."""
+    ts = typestore(ros2=storage != "ros1")
+    name = "lab_msgs/msg/Grip"
+    ts.register(get_types_from_msg("std_msgs/Header header\nfloat64 grip\n", name))
+    T = ts.types
+    bag = tmp_path / ("u.bag" if storage == "ros1" else f"u_{storage}")
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    writer: Any = (
+        Writer1(bag) if storage == "ros1" else Writer2(bag, version=9, storage_plugin=plugin)
+    )
+    with writer:
+        conn = writer.add_connection("/grip", name, typestore=ts)
+        for i in range(3):
+            kw = {"seq": 0} if storage == "ros1" else {}
+            stamp = T["builtin_interfaces/msg/Time"](sec=1, nanosec=i)
+            msg = T[name](header=T["std_msgs/msg/Header"](**kw, stamp=stamp, frame_id=""), grip=0.1)
+            ser = ts.serialize_ros1 if storage == "ros1" else ts.serialize_cdr
+            writer.write(conn, 10 + i, ser(msg, name))
+    out = tmp_path / "out" / "ep.mcap"
+    out.parent.mkdir()
+    with pytest.raises(DataError) as info:
+        convert_bag(bag, out, parse_pairs(["gripper=/grip"]))
+    assert "/grip" in info.value.message and name in info.value.message
+    assert info.value.stream == "gripper"
+    _nothing_left(out)
