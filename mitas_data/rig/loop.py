@@ -393,7 +393,11 @@ def _record_episode(s: _Session, index: int) -> RigEpisode:
         for src in sources:
             src.open(clock)
             opened.append(src)
-        return _run(s, index, path, clock, sources)
+        s.teleop.open()
+        try:
+            return _run(s, index, path, clock, sources)
+        finally:
+            s.teleop.close()
     finally:
         for src in opened:
             with contextlib.suppress(Exception):
@@ -451,7 +455,6 @@ def _run(
         for src in sources:
             for name, ref in src.references().items():
                 writer.add_reference(name, ref)
-        s.teleop.open()
         wt.start()
         for f in feeds:
             f.start()
@@ -505,12 +508,9 @@ def _run(
         duration = (time.monotonic_ns() - start) / 1e9
     except BaseException as err:
         _stop(feeds, wt)
-        with contextlib.suppress(Exception):
-            s.teleop.close()
         writer.abort(reason=f"{type(err).__name__}: {err}")
         raise
     _stop(feeds, wt)
-    s.teleop.close()
     if wt.error is not None:
         writer.abort(reason=f"{type(wt.error).__name__}: {wt.error}")
         raise wt.error
@@ -550,10 +550,11 @@ def _stop(feeds: list[_Feed], wt: _WriterThread) -> None:
     for f in feeds:
         f.stop.set()
     for f in feeds:
-        f.join(timeout=5.0)
+        if f.ident is not None:
+            f.join(timeout=5.0)
     wt.finish.set()
     wt.wake.set()
-    if wt.is_alive():
+    if wt.ident is not None:
         wt.join()
 
 

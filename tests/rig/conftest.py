@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import tomllib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -12,6 +15,40 @@ ROOT = Path(__file__).resolve().parents[2]
 RIGS = ROOT / "examples" / "rigs"
 DRY_RUN = RIGS / "dry-run.toml"
 MEDIA = RIGS / "media"
+
+
+def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return repr(v)
+
+
+def _dump(table: dict[str, Any], prefix: str = "") -> list[str]:
+    lines = [f"{k} = {_toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]
+    for k, v in table.items():
+        if isinstance(v, dict):
+            name = f"{prefix}{k}"
+            sub = _dump(v, name + ".")
+            lines += (
+                ["", f"[{name}]", *sub]
+                if any(not isinstance(x, dict) for x in v.values()) or not v
+                else sub
+            )
+    return lines
+
+
+def rig_file(tmp: Path, edit: Callable[[dict[str, Any]], None], *, name: str = "rig.toml") -> Path:
+    """dry-run.toml as a dict (paths made absolute), changed by ``edit``, written to ``tmp``."""
+    data = tomllib.loads(DRY_RUN.read_text())
+    for src in data["sources"].values():
+        if "path" in src:
+            src["path"] = str(RIGS / src["path"])
+    edit(data)
+    out = tmp / name
+    out.write_text("\n".join(_dump(data)) + "\n")
+    return out
 
 
 def dry_run_variant(tmp: Path, replace: dict[str, str], *, name: str = "rig.toml") -> Path:

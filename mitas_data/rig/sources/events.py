@@ -224,8 +224,13 @@ class DvsCamera(_EventSource):
         dv = require("dv_processing", device=self.device, extra="dv")
         self._clock = clock
         try:
-            self._capture = dv.io.CameraCapture(cameraName=self.serial)
-        except RuntimeError as err:
+            if hasattr(dv.io, "CameraCapture"):  # dv-processing 1.x
+                self._capture = dv.io.CameraCapture(cameraName=self.serial)
+            elif self.serial:  # 2.x
+                self._capture = dv.io.camera.open(self.serial)
+            else:
+                self._capture = dv.io.camera.open()
+        except Exception as err:  # RuntimeError / IndexError from the C++ side
             raise DeviceError(
                 f"the event camera does not open: {err}",
                 device=self.device,
