@@ -99,7 +99,7 @@ def test_bad_configs_name_file_and_key(tmp_path: Path, edit: Any, where: str) ->
 
 def test_missing_source_and_broken_toml(tmp_path: Path) -> None:
     rig = rig_file(tmp_path, lambda d: d["sources"].pop("gelsight"))
-    with pytest.raises(ConfigError, match="sources.gelsight: missing"):
+    with pytest.raises(ConfigError, match=r"sources\.gelsight: missing"):
         load_rig_config(rig)
     bad = tmp_path / "bad.toml"
     bad.write_text("name = \n")
