@@ -1,9 +1,17 @@
-"""ROS 1 ``.bag`` and ROS 2 (sqlite3, mcap) bags → mitas episodes, one bag = one episode.
+"""ROS 1 ``.bag`` and ROS 2 (sqlite3, mcap) bags → mitas episodes: one per bag, or split.
 
 No ROS install needed (rosbags). Log time = bag receive time, publish time = header stamp.
-Two passes over the bag: the first reads only log times (counts, rates, first message per
-topic for sizes, so ``mitas.sensors`` can be written up front), the second converts message by
-message, so memory is bounded by the largest message. Any failure removes the partial output.
+Two passes over the bag: the first reads log times (counts and rates per episode, the first
+message per stream for sizes, so ``mitas.sensors`` can be written up front; tf and joint-state
+messages are parsed to see whether they hold the chosen frames or joints), the second converts
+message by message, so memory is bounded by the largest message, not the bag. Any failure
+removes every output of the bag (the writer's ``.partial`` file included).
+
+Streams: images (``Image``, ``CompressedImage``), poses (``PoseStamped``, ``TransformStamped``,
+tf by parent/child frame), events (``dvs_msgs/EventArray`` parsed with numpy,
+``event_camera_msgs/EventPacket`` evt3 decoded by :mod:`.evt3`), delta actions
+(``TwistStamped``, or derived from the poses at the control rate), gripper widths
+(``JointState`` finger positions, ``Float32``/``Float64``). Episode splitting: :mod:`.split`.
 """
 
 from __future__ import annotations
@@ -23,7 +31,8 @@ from rosbags.typesys.store import Typestore
 from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo
 from mitas_data.episode.spec import STREAMS
 from mitas_data.episode.validate import validate_episode
-from mitas_data.errors import DataError, MitasError
+from mitas_data.episode.writer import partial_path
+from mitas_data.errors import DataError, EpisodeWriteError, MitasError
 
 from . import messages as m
 from .events import (
@@ -119,7 +128,8 @@ def _scan(
             first.setdefault(conn.topic, t)
             last[conn.topic] = t
             count[conn.topic] = count.get(conn.topic, 0) + 1
-            raw0.setdefault(conn.topic, bytes(raw))
+            if conn.topic not in raw0:
+                raw0[conn.topic] = bytes(raw)
     except Exception as err:
         raise DataError(f"corrupt bag: {err}", path=bag) from err
     stats = {
@@ -350,6 +360,7 @@ class _Conversion:
         segments: list[_SegmentStats] = []
         first: dict[str, Any] = {}
         tracker = self.tracker()
+        t: int | None = None
         try:
             for conn, t, raw in self.reader.messages(connections=self.connections()):
                 if self.marker is not None and conn.topic == self.marker.topic:
@@ -370,7 +381,7 @@ class _Conversion:
         except MitasError:
             raise
         except Exception as err:
-            raise DataError(f"corrupt bag: {err}", path=self.bag) from err
+            raise DataError(f"corrupt bag: {err}", path=self.bag, time_ns=t) from err
         for stream, conn in self.conns.items():
             if stream not in first:
                 what = (
@@ -566,6 +577,11 @@ def convert_bag_episodes(
         paths = episode_paths(out, len(live), split=opts.splits)
         if not live:
             raise DataError("no messages fall inside an episode", path=bag, hint="check the split")
+        for target in (q for p in paths for q in (p, partial_path(p))):
+            if target.exists() and not opts.overwrite:
+                raise EpisodeWriteError(
+                    "file exists", path=target, hint="pass --overwrite to replace it"
+                )
         total = sum(sum(sg.count.values()) for sg in segments)
         done = events = 0
         results: list[ConvertResult] = []
@@ -596,6 +612,7 @@ def convert_bag_episodes(
             )
 
         tracker = conv.tracker()
+        log: int | None = None
         try:
             for conn, log, raw in reader.messages(connections=conv.connections()):
                 if conv.marker is not None and conn.topic == conv.marker.topic:
@@ -636,7 +653,7 @@ def convert_bag_episodes(
         except MitasError:
             raise
         except Exception as err:
-            raise DataError(f"corrupt bag: {err}", path=bag) from err
+            raise DataError(f"corrupt bag: {err}", path=bag, time_ns=log) from err
         if writer is not None and current is not None:
             finish(writer, current)
             writer = None

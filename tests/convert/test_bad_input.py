@@ -12,10 +12,11 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import get_types_from_msg
 
-from mitas_data.convert import convert_bag, load_map, parse_pairs
+from mitas_data.convert import ConvertOptions, convert_bag, load_map, parse_pairs
 from mitas_data.convert.events import parse_event_array_cdr, parse_event_array_ros1
 from mitas_data.convert.rosbag import typestore
-from mitas_data.errors import ConfigError, DataError
+from mitas_data.episode.validate import validate_episode
+from mitas_data.errors import ConfigError, DataError, EpisodeWriteError
 
 from .bags import TOPICS, Expected, write_bag
 
@@ -182,3 +183,18 @@ def test_unknown_message_type_names_topic_and_type(storage: str, tmp_path: Path)
     assert "/grip" in info.value.message and name in info.value.message
     assert info.value.stream == "gripper"
     _nothing_left(out)
+
+
+def test_existing_output_is_kept_unless_overwrite(
+    bags: dict[str, tuple[Path, Expected]], tmp_path: Path
+) -> None:
+    bag, _ = bags["ros1"]
+    out = tmp_path / "ep.mcap"
+    convert_bag(bag, out, parse_pairs(_pairs()))
+    before = out.read_bytes()
+    with pytest.raises(EpisodeWriteError) as info:
+        convert_bag(bag, out, parse_pairs(_pairs()))
+    assert info.value.path == out and "exists" in info.value.message
+    assert out.read_bytes() == before
+    convert_bag(bag, out, parse_pairs(_pairs()), options=ConvertOptions(overwrite=True))
+    assert validate_episode(out) == []
