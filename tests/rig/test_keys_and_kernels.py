@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import threading
 import time
@@ -72,7 +73,7 @@ def test_packetizer_in_pieces_equals_the_kernel_at_once() -> None:
     pk = EventPacketizer(start_ns=t0, width=64, height=48, downsample=2)
     packets, frames = [], []
     cuts = [t0 + c for c in (0, 1_300_000, 7_000_000, 7_000_001, 22_000_000, 50_000_000)]
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+    for a, b in itertools.pairwise(cuts):
         part = ev[(ev["t"] >= a) & (ev["t"] < b)]
         p, f = pk.push(part, b - (b - t0) % 1_000_000)
         packets += p
