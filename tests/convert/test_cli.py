@@ -115,6 +115,10 @@ def test_split_topic_names_episodes(
     )
     assert code == 0, text
     assert sorted(p.name for p in out.iterdir()) == ["rich_000.mcap", "rich_001.mcap"]
+    gap = tmp_path / "gap"
+    code, text = run(capsys, str(bag), "-o", str(gap), "--map", str(mp), "--split-gap", "5")
+    assert code == 0, text
+    assert sorted(p.name for p in gap.iterdir()) == ["rich_000.mcap"]
 
 
 def test_event_files_go_to_the_event_converter(
