@@ -15,11 +15,11 @@ from mitas_data.episode import EpisodeReader
 from mitas_data.episode.recover import recover_episode
 from mitas_data.episode.validate import ValidationOptions, validate_episode
 
+from .conftest import DRY_RUN, ROOT
+
 # The recorder runs in a subprocess beside pytest on a shared 2-core machine: a source thread
 # may be descheduled for longer than the default 0.1 s gap limit; rates and content still count.
 LOADED = ValidationOptions(min_gap_s=0.5)
-
-from .conftest import DRY_RUN, ROOT
 
 
 def _record(out: Path, *args: str) -> subprocess.Popen[bytes]:
