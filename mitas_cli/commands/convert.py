@@ -16,7 +16,7 @@ from mitas_data.convert import (
     ConvertOptions,
     TopicMap,
     dump_map,
-    inspect,
+    inspect_bag,
     load_map,
     parse_pairs,
 )
@@ -57,7 +57,8 @@ def parse_size(text: str | None) -> tuple[int, int] | None:
 
 def _inspect(bags: list[Path], out: Path | None) -> None:
     for bag in bags:
-        topics, suggestion = inspect(bag)
+        found = inspect_bag(bag)
+        topics, suggestion = found.topics, found.suggestion
         table = Table(title=str(bag), title_justify="left")
         for col in ("topic", "type", "count", "rate Hz", "stream"):
             table.add_column(
@@ -69,7 +70,7 @@ def _inspect(bags: list[Path], out: Path | None) -> None:
                 t.topic, t.msgtype, str(t.count), f"{t.rate_hz:.2f}", streams.get(t.topic, "")
             )
         console.print(table)
-        text = dump_map(suggestion)
+        text = dump_map(suggestion, comments=found.comments, options=found.options)
         if out is None:
             console.print(text, highlight=False, markup=False)
         else:

@@ -139,8 +139,35 @@ def _scan(
     return stats, raw0
 
 
-def inspect(bag: Path) -> tuple[list[TopicStats], dict[str, str]]:
-    """Every topic of a bag with its type, count and rate, and a suggested stream → topic map."""
+@dataclass(frozen=True, slots=True)
+class BagInspection:
+    """What ``--inspect`` shows: every topic, and a suggested map (stream → topic, per-stream
+    options such as tf frames, and comments)."""
+
+    topics: list[TopicStats]
+    suggestion: dict[str, str]
+    options: dict[str, dict[str, str]] = field(default_factory=dict)
+    comments: dict[str, str] = field(default_factory=dict)
+
+
+#: Child-frame words that suggest the end effector, best first.
+_EE_WORDS = ("hand", "ee", "tcp", "flange", "gripper")
+
+
+def _tf_pairs(reader: AnyReader, conn: Connection, *, limit: int = 100) -> list[tuple[str, str]]:
+    """Frame pairs (parent, child) in the first ``limit`` messages of a tf topic."""
+    pairs: dict[tuple[str, str], None] = {}
+    for k, (_, _, raw) in enumerate(reader.messages(connections=[conn])):
+        msg: Any = reader.deserialize(raw, conn.msgtype)
+        for tf in msg.transforms:
+            pairs[(m.frame(tf.header.frame_id), m.frame(tf.child_frame_id))] = None
+        if k + 1 >= limit:
+            break
+    return list(pairs)
+
+
+def inspect_bag(bag: Path) -> BagInspection:
+    """Every topic of a bag with its type, count and rate, and a suggested map."""
     reader = open_bag(bag)
     try:
         stats, raw0 = _scan(reader, list(reader.connections), Path(bag))
@@ -149,10 +176,31 @@ def inspect(bag: Path) -> tuple[list[TopicStats], dict[str, str]]:
             if s.msgtype == m.IMAGE and tp in raw0:
                 first: Any = reader.deserialize(raw0[tp], s.msgtype)
                 encodings[tp] = str(first.encoding)
+        topics = sorted(stats.values(), key=lambda s: s.topic)
+        suggestion = suggest_map(topics, encodings)
+        options: dict[str, dict[str, str]] = {}
+        comments: dict[str, str] = {}
+        tf = [c for c in reader.connections if c.msgtype == m.TF_MESSAGE and c.topic == "/tf"]
+        if "ee_pose" not in suggestion and tf:
+            pairs = _tf_pairs(reader, tf[0])
+            ranked = sorted(
+                (p for p in pairs if any(w in p[1].lower() for w in _EE_WORDS)),
+                key=lambda p: min(i for i, w in enumerate(_EE_WORDS) if w in p[1].lower()),
+            )
+            if ranked:
+                suggestion["ee_pose"] = tf[0].topic
+                options["ee_pose"] = {"parent": ranked[0][0], "child": ranked[0][1]}
+                seen = ", ".join(f"{a} -> {b}" for a, b in pairs[:8])
+                comments["ee_pose"] = f"tf pairs seen: {seen}"
     finally:
         reader.close()
-    topics = sorted(stats.values(), key=lambda s: s.topic)
-    return topics, suggest_map(topics, encodings)
+    return BagInspection(topics, suggestion, options, comments)
+
+
+def inspect(bag: Path) -> tuple[list[TopicStats], dict[str, str]]:
+    """Every topic of a bag with its type, count and rate, and a suggested stream → topic map."""
+    found = inspect_bag(bag)
+    return found.topics, found.suggestion
 
 
 def suggest_map(topics: list[TopicStats], encodings: Mapping[str, str]) -> dict[str, str]:

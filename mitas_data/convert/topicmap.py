@@ -201,13 +201,21 @@ def load_map(path: Path) -> TopicMap:
     return TopicMap(streams, episode)
 
 
-def dump_map(streams: Mapping[str, str], *, comments: Mapping[str, str] | None = None) -> str:
-    """A map file text for ``stream → topic`` (used by ``inspect`` to suggest one)."""
+def dump_map(
+    streams: Mapping[str, str],
+    *,
+    comments: Mapping[str, str] | None = None,
+    options: Mapping[str, Mapping[str, str]] | None = None,
+) -> str:
+    """A map file text for ``stream → topic`` with string options per stream (e.g. tf frames);
+    used by ``inspect`` to suggest one."""
     lines = ["[episode]", 'task = "unknown"', "control_rate_hz = 15.0", ""]
     for name, topic in streams.items():
         note = (comments or {}).get(name)
         lines.append(f"[streams.{name}]" + (f"  # {note}" if note else ""))
         lines.append(f"topic = {_toml_str(topic)}")
+        for key, value in (options or {}).get(name, {}).items():
+            lines.append(f"{key} = {_toml_str(value)}")
         lines.append("")
     return "\n".join(lines)
 

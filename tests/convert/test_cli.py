@@ -168,3 +168,18 @@ def test_usage_errors(bags: Bags, tmp_path: Path, capsys: pytest.CaptureFixture[
     assert code == 2 and "no streams mapped" in text
     code, text = run(capsys, str(bags["ros1"][0]), "-o", str(tmp_path), *TOPIC_ARGS, "-j", "0")
     assert code == 2 and "--jobs" in text
+
+
+def test_inspect_suggests_tf_frames(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bag = tmp_path / "tf.bag"
+    write_bag(bag, "ros1", topics=("wrist", "gelsight", "evt3", "tf", "gripper_js"))
+    mp = tmp_path / "map.toml"
+    code, text = run(capsys, "--inspect", str(bag), "-o", str(mp))
+    assert code == 0, text
+    tmap = load_map(mp)
+    ee = tmap.streams["ee_pose"]
+    assert (ee.topic, ee.parent, ee.child) == ("/tf", "panda_link0", "panda_hand")
+    assert tmap.streams["evetac"].topic == TOPICS["evt3"]
+    assert tmap.streams["gripper"].topic == TOPICS["gripper_js"]
+    code, text = run(capsys, str(bag), "-o", str(tmp_path / "eps"), "--map", str(mp))
+    assert code == 0, text  # the suggestion converts as it is
