@@ -9,6 +9,7 @@ import os
 import sys
 
 import typer
+from rich.markup import escape
 
 from mitas_data.errors import MitasError
 
@@ -64,9 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     except MitasError as err:
         if debug:
             raise
-        err_console.print(f"[bold red]error:[/] {err.render()}", highlight=False)
+        # messages are plain text: escape them, or "mitas[franka]" would read as rich markup
+        err_console.print(f"[bold red]error:[/] {escape(err.render())}", highlight=False)
         if err.hint:
-            err_console.print(f"[dim]hint:[/] {err.hint}", highlight=False)
+            err_console.print(f"[dim]hint:[/] {escape(err.hint)}", highlight=False)
         return err.exit_code
     except KeyboardInterrupt:
         err_console.print("[yellow]interrupted[/]")

@@ -9,6 +9,7 @@ naming the file, stream and time, and a next step (``hint``). Foreign errors are
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 
 def format_time_ns(time_ns: int) -> str:
@@ -114,3 +115,14 @@ class StatsMismatchError(MitasError):
 
 class CheckpointError(MitasError):
     """A checkpoint is corrupt, foreign, or made for another model or sensor set."""
+
+
+class DeviceError(MitasError):
+    """A device of the rig cannot be opened or read (absent, unplugged, missing driver).
+
+    ``device`` names it as the rig config does (e.g. ``gelsight (GelSight Mini, /dev/video2)``).
+    """
+
+    def __init__(self, message: str, *, device: str, **kwargs: Any) -> None:
+        self.device = device
+        super().__init__(f"{device}: {message}", **kwargs)

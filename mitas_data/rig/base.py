@@ -16,18 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ..episode import SensorInfo
-from ..errors import MitasError
-
-
-class DeviceError(MitasError):
-    """A device of the rig cannot be opened or read (absent, unplugged, missing driver).
-
-    ``device`` names it as the rig config does (e.g. ``gelsight (GelSight Mini, /dev/video2)``).
-    """
-
-    def __init__(self, message: str, *, device: str, **kwargs: Any) -> None:
-        self.device = device
-        super().__init__(f"{device}: {message}", **kwargs)
+from ..errors import DeviceError
 
 
 def require(module: str, *, device: str, extra: str) -> ModuleType:

@@ -102,3 +102,10 @@ def test_unknown_command_is_a_usage_error() -> None:
     proc = mitas("frobnicate")
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
+
+
+def test_messages_with_brackets_are_printed_verbatim(tmp_path: Path) -> None:
+    """Error text is not rich markup: ``[...]`` in a path (or in "mitas[extra]") survives."""
+    missing = tmp_path / "rig[franka].toml"
+    proc = mitas("info", str(missing))
+    assert_clean_failure(proc, "rig[franka].toml")
