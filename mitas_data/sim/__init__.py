@@ -11,10 +11,41 @@ the others cannot (see ``docs/sim`` and the design note SIM.md).
             break
 """
 
+from typing import TYPE_CHECKING, Any
+
 from mitas_data.sim.config import SIM_EPOCH_NS, SimConfig
-from mitas_data.sim.env import STREAM_NAMES, SimEnv, StepResult, make_env
-from mitas_data.sim.record import RecordResult, episode_seed, record_sim, record_sim_episode
 from mitas_data.sim.tasks import DEFAULT_TASK, TASKS, task_descriptions
+
+if TYPE_CHECKING:
+    from mitas_data.sim.env import STREAM_NAMES, SimEnv, StepResult, make_env
+    from mitas_data.sim.record import (
+        RecordResult,
+        episode_seed,
+        record_sim,
+        record_sim_episode,
+    )
+
+# The renderers pull in trimesh, scipy and networkx (~0.7 s): load them on first use, so that
+# listing the tasks (``mitas record --help``) stays fast.
+_LAZY = {
+    "STREAM_NAMES": "env",
+    "SimEnv": "env",
+    "StepResult": "env",
+    "make_env": "env",
+    "RecordResult": "record",
+    "episode_seed": "record",
+    "record_sim": "record",
+    "record_sim_episode": "record",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f"mitas_data.sim.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'mitas_data.sim' has no attribute {name!r}")
+
 
 __all__ = [
     "DEFAULT_TASK",

@@ -12,9 +12,12 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
+
+if TYPE_CHECKING:
+    import trimesh
 
 #: Colour (RGB) and world-frame polygon (N, 3) mm drawn by the wrist camera, back to front.
 Polygon = tuple[np.ndarray, tuple[int, int, int]]

@@ -10,12 +10,14 @@ bitting slides past them. Success: tip depth >= 12 mm with key yaw error < 2 deg
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
-from mitas_data.sim.meshes import key_mesh
 from mitas_data.sim.tasks.base import Polygon, Task, Tick, rot, wrap
+
+if TYPE_CHECKING:
+    import trimesh
 
 TIP_MM = 28.0  # tip along the key axis, from the key origin (shoulder)
 CLEARANCE_MM = 0.25  # per side, lateral and vertical
@@ -50,6 +52,8 @@ class KeyInsertion(Task):
     max_steps = 150
 
     def mesh(self) -> trimesh.Trimesh:
+        from mitas_data.sim.meshes import key_mesh  # trimesh loads on first use
+
         return key_mesh()
 
     def outline(self) -> list[np.ndarray]:

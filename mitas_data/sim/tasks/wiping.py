@@ -18,12 +18,14 @@ Success: >= 90 % of the line wiped without the eraser slipping in the grasp.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
-from mitas_data.sim.meshes import eraser_mesh
 from mitas_data.sim.tasks.base import Polygon, Task, Tick, rot, wrap
+
+if TYPE_CHECKING:
+    import trimesh
 
 FACE_X_MM = 48.0  # felt face along the object axis
 FACE_W_MM = 50.0
@@ -72,6 +74,8 @@ class Wiping(Task):
     max_steps = 150
 
     def mesh(self) -> trimesh.Trimesh:
+        from mitas_data.sim.meshes import eraser_mesh  # trimesh loads on first use
+
         return eraser_mesh()
 
     def outline(self) -> list[np.ndarray]:
