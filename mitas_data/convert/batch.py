@@ -16,6 +16,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import cv2
+
 from mitas_data.errors import MitasError, UsageError
 
 from .rosbag import ConvertOptions, ConvertResult, convert_bag_episodes
@@ -137,8 +139,10 @@ _QUEUE: Any = None  # the worker's progress queue (set by _init_worker)
 
 
 def _init_worker(q: Any) -> None:
+    """Worker start: the progress queue, and one OpenCV thread (the pool is the parallelism)."""
     global _QUEUE
     _QUEUE = q
+    cv2.setNumThreads(1)
 
 
 def _failure(task: _Task, err: BaseException) -> ConvertFailure:
