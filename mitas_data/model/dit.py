@@ -137,23 +137,48 @@ class HeadCache:
     """Step-invariant work for one observation.
 
     ``kv``: per block, keys and values of the conditioning tokens (B, heads, N, D/heads).
-    ``block_mods``: per Euler step, per block, the nine AdaLN tensors (1, 1, D) in the order
-    (shift, 1 + scale, gate) x (self-attention, cross-attention, MLP).
-    ``final_mods``: per Euler step, (shift, 1 + scale) of the final layer.
+    ``block_mods``: per Euler step, per block, the nine AdaLN vectors (D,) in the order
+    (shift, 1 + scale, gate) x (self-attention, cross-attention, MLP); the time is shared by the
+    whole batch, so one vector serves every sample.
+    ``final_mods``: per Euler step, the final LayerNorm's affine folded with its AdaLN:
+    (weight * (1 + scale), bias * (1 + scale) + shift), each (D,).
+    ``weights``: per block, its linear layers as (weight (in, out), bias) for ``torch.addmm``.
     """
 
     kv: list[tuple[Tensor, Tensor]]
     block_mods: list[list[tuple[Tensor, ...]]]
     final_mods: list[tuple[Tensor, Tensor]]
+    weights: list[BlockWeights]
+
+
+@dataclass(frozen=True)
+class BlockWeights:
+    """A DiT block's linear layers transposed to (in, out) with their biases: ``addmm`` reads a
+    weight in this layout faster than ``F.linear`` reads (out, in) at batch-1 sizes."""
+
+    qkv: tuple[Tensor, Tensor]
+    proj: tuple[Tensor, Tensor]
+    q: tuple[Tensor, Tensor]
+    cross_proj: tuple[Tensor, Tensor]
+    fc1: tuple[Tensor, Tensor]
+    fc2: tuple[Tensor, Tensor]
+
+
+def _transposed(lin: nn.Linear) -> tuple[Tensor, Tensor]:
+    return lin.weight.detach().t().contiguous(), lin.bias.detach()
 
 
 def _split_mods(mod: Tensor, parts: int) -> list[tuple[Tensor, ...]]:
-    """(K, parts*D) adaLN output -> per step a tuple of ``parts`` (1, 1, D) tensors with every
+    """(K, parts*D) adaLN output -> per step a tuple of ``parts`` (D,) vectors with every
     scale replaced by 1 + scale (positions 1, 4, 7)."""
     k, pd = mod.shape
-    m = mod.view(k, parts, 1, 1, pd // parts).clone()
+    m = mod.view(k, parts, pd // parts).clone()
     m[:, 1::3] += 1.0
     return [tuple(m[i].unbind(0)) for i in range(k)]
+
+
+def _linear(x: Tensor, wb: tuple[Tensor, Tensor]) -> Tensor:
+    return torch.addmm(wb[1], x, wb[0])
 
 
 def _zero(module: nn.Module) -> None:
@@ -186,6 +211,9 @@ class DiTHead(nn.Module):
         self.cond_norm = nn.LayerNorm(dim)
         self.blocks = nn.ModuleList(DiTBlock(dim, heads, hidden, time_dim) for _ in range(depth))
         self.final = FinalLayer(dim, action_dim, time_dim)
+        self.heads = heads
+        # (parameter identities and versions, transposed weights): see ``inference_weights``
+        self._inference: tuple[tuple[tuple[int, int], ...], list[BlockWeights]] | None = None
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
@@ -212,6 +240,28 @@ class DiTHead(nn.Module):
             h = block(h, block.adaLN_modulation(tau), block.context(c), capture)
         return self.final(h, self.final.adaLN_modulation(tau))
 
+    def inference_weights(self) -> list[BlockWeights]:
+        """Per block, the linear weights transposed for ``torch.addmm`` (inference only: no
+        gradient flows through them). Kept between calls and rebuilt whenever a parameter
+        changes (an optimizer step, ``load_state_dict``, a move to another device), detected by
+        each parameter's storage and version counter."""
+        key = tuple((p.data_ptr(), p._version) for p in self.parameters())
+        if self._inference is None or self._inference[0] != key:
+            with torch.no_grad():
+                weights = [
+                    BlockWeights(
+                        _transposed(b.attn.qkv),
+                        _transposed(b.attn.proj),
+                        _transposed(b.cross.q),
+                        _transposed(b.cross.proj),
+                        _transposed(b.mlp.fc1),
+                        _transposed(b.mlp.fc2),
+                    )
+                    for b in self._blocks()
+                ]
+            self._inference = (key, weights)
+        return self._inference[1]
+
     def prepare(self, cond: Tensor, times: Tensor) -> HeadCache:
         """Step-invariant work for ``cond`` (B, N, D) and the Euler times ``times`` (K,)."""
         c = self.cond_norm(cond)
@@ -223,27 +273,43 @@ class DiTHead(nn.Module):
             per_block.append(_split_mods(block.adaLN_modulation(tau), 9))
         steps = tau.shape[0]
         block_mods = [[per_block[j][i] for j in range(len(per_block))] for i in range(steps)]
-        final = _split_mods(self.final.adaLN_modulation(tau), 2)
-        return HeadCache(kv, block_mods, [(f[0], f[1]) for f in final])
+        norm = self.final.norm
+        final = []
+        for shift, scale1 in _split_mods(self.final.adaLN_modulation(tau), 2):
+            final.append((norm.weight * scale1, torch.addcmul(shift, norm.bias, scale1)))
+        return HeadCache(kv, block_mods, final, self.inference_weights())
 
     def forward_cached(
         self, x: Tensor, step: int, cache: HeadCache, capture: list[Tensor] | None = None
     ) -> Tensor:
-        """Velocity at Euler step ``step`` using ``cache`` from ``prepare`` (fused AdaLN ops)."""
-        h = torch.addmm(self.x_embed.bias, x.flatten(0, 1), self.x_embed.weight.t())
-        h = h.view(x.shape[0], x.shape[1], -1) + self.pos
-        d = h.shape[-1]
-        for block, kv, mods in zip(self._blocks(), cache.kv, cache.block_mods[step], strict=True):
+        """Velocity at Euler step ``step`` using ``cache`` from ``prepare``: the reference
+        computation on (B*H, D) rows with AdaLN fused into LayerNorm's affine and pre-transposed
+        weights."""
+        b, n, _ = x.shape
+        d = self.pos.shape[-1]
+        nh, hd = self.heads, d // self.heads
+        h = torch.addmm(self.x_embed.bias, x.reshape(b * n, -1), self.x_embed.weight.t())
+        h = (h.view(b, n, d) + self.pos).view(b * n, d)  # (B*H, D)
+        for w, (k, v), mods in zip(cache.weights, cache.kv, cache.block_mods[step], strict=True):
             s1, c1, g1, s2, c2, g2, s3, c3, g3 = mods
-            y = torch.addcmul(s1, F.layer_norm(h, (d,), eps=1e-6), c1)
-            h = torch.addcmul(h, g1, block.attn(y))
-            y = torch.addcmul(s2, F.layer_norm(h, (d,), eps=1e-6), c2)
-            h = torch.addcmul(h, g2, block.cross(y, *kv, capture))
-            y = torch.addcmul(s3, F.layer_norm(h, (d,), eps=1e-6), c3)
-            h = torch.addcmul(h, g3, block.mlp(y))
-        shift, scale1 = cache.final_mods[step]
-        y = torch.addcmul(shift, self.final.norm(h), scale1)
-        return self.final.linear(y)
+            y = F.layer_norm(h, (d,), c1, s1, 1e-6)  # LN(h) * (1 + scale) + shift
+            qkv = _linear(y, w.qkv).view(b, n, 3, nh, hd).permute(2, 0, 3, 1, 4)
+            a = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2])  # (B, heads, H, hd)
+            h = torch.addcmul(h, g1, _linear(a.transpose(1, 2).reshape(b * n, d), w.proj))
+            y = F.layer_norm(h, (d,), c2, s2, 1e-6)
+            q = _linear(y, w.q).view(b, n, nh, hd).transpose(1, 2)
+            if capture is None:
+                a = F.scaled_dot_product_attention(q, k, v)
+            else:
+                att = torch.softmax((q @ k.transpose(-2, -1)) / math.sqrt(hd), dim=-1)
+                capture.append(att.detach())  # (B, heads, H, N)
+                a = att @ v
+            h = torch.addcmul(h, g2, _linear(a.transpose(1, 2).reshape(b * n, d), w.cross_proj))
+            y = F.layer_norm(h, (d,), c3, s3, 1e-6)
+            h = torch.addcmul(h, g3, _linear(F.gelu(_linear(y, w.fc1)), w.fc2))
+        weight, bias = cache.final_mods[step]
+        y = F.layer_norm(h, (d,), weight, bias, self.final.norm.eps)
+        return self.final.linear(y).view(b, n, -1)
 
     def _blocks(self) -> list[DiTBlock]:
         return [cast(DiTBlock, b) for b in self.blocks]

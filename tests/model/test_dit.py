@@ -71,6 +71,37 @@ def test_cached_head_equals_reference_per_step() -> None:
             assert torch.allclose(head.forward_cached(x, k, cache), ref, atol=1e-5)
 
 
+def test_cached_head_follows_weight_changes() -> None:
+    """The transposed weights kept between calls are rebuilt after an optimizer step and after
+    ``load_state_dict``: the cached path keeps equal to the reference."""
+    head = _head()
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in head.parameters():
+            p.add_(torch.randn(p.shape, generator=g) * 0.1)
+    cond = torch.randn(1, 9, 32, generator=g)
+    x = torch.randn(1, 16, 4, generator=g)
+    times = euler_times(3)
+
+    def agree() -> bool:
+        with torch.no_grad():
+            cache = head.prepare(cond, times)
+            ref = head(x, times[1].expand(1), cond)
+            return torch.allclose(head.forward_cached(x, 1, cache), ref, atol=1e-5)
+
+    assert agree()
+    opt = torch.optim.SGD(head.parameters(), lr=0.5)
+    head(x, times[:1], cond).square().sum().backward()
+    opt.step()
+    assert agree()
+    other = _head()
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(torch.randn(p.shape, generator=g) * 0.1)
+    head.load_state_dict(other.state_dict())
+    assert agree()
+
+
 def test_full_size_head_block_count() -> None:
     head = build_model(preset("mitas")).head
     assert len(head.blocks) == 10
