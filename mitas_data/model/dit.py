@@ -137,16 +137,16 @@ class HeadCache:
     """Step-invariant work for one observation.
 
     ``kv``: per block, keys and values of the conditioning tokens (B, heads, N, D/heads).
-    ``block_mods``: per Euler step, per block, the nine AdaLN vectors (D,) in the order
-    (shift, 1 + scale, gate) x (self-attention, cross-attention, MLP); the time is shared by the
-    whole batch, so one vector serves every sample.
+    ``block_mods``: (K, blocks, 9, D): per Euler step and block the nine AdaLN vectors in the
+    order (shift, 1 + scale, gate) x (self-attention, cross-attention, MLP); the time is shared
+    by the whole batch, so one vector serves every sample.
     ``final_mods``: per Euler step, the final LayerNorm's affine folded with its AdaLN:
     (weight * (1 + scale), bias * (1 + scale) + shift), each (D,).
     ``weights``: per block, its linear layers as (weight (in, out), bias) for ``torch.addmm``.
     """
 
     kv: list[tuple[Tensor, Tensor]]
-    block_mods: list[list[tuple[Tensor, ...]]]
+    block_mods: Tensor
     final_mods: list[tuple[Tensor, Tensor]]
     weights: list[BlockWeights]
 
@@ -162,6 +162,16 @@ class BlockWeights:
     cross_proj: tuple[Tensor, Tensor]
     fc1: tuple[Tensor, Tensor]
     fc2: tuple[Tensor, Tensor]
+
+
+@dataclass(frozen=True)
+class InferenceWeights:
+    """What ``DiTHead.inference_weights`` keeps: per block its :class:`BlockWeights`, and every
+    block's AdaLN projection stacked for one ``addmm``: ``ada`` = (weight (d_t, blocks*9D),
+    bias (blocks*9D,))."""
+
+    blocks: list[BlockWeights]
+    ada: tuple[Tensor, Tensor]
 
 
 def _transposed(lin: nn.Linear) -> tuple[Tensor, Tensor]:
@@ -213,7 +223,7 @@ class DiTHead(nn.Module):
         self.final = FinalLayer(dim, action_dim, time_dim)
         self.heads = heads
         # (parameter identities and versions, transposed weights): see ``inference_weights``
-        self._inference: tuple[tuple[tuple[int, int], ...], list[BlockWeights]] | None = None
+        self._inference: tuple[tuple[tuple[int, int], ...], InferenceWeights] | None = None
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
@@ -240,44 +250,50 @@ class DiTHead(nn.Module):
             h = block(h, block.adaLN_modulation(tau), block.context(c), capture)
         return self.final(h, self.final.adaLN_modulation(tau))
 
-    def inference_weights(self) -> list[BlockWeights]:
-        """Per block, the linear weights transposed for ``torch.addmm`` (inference only: no
-        gradient flows through them). Kept between calls and rebuilt whenever a parameter
-        changes (an optimizer step, ``load_state_dict``, a move to another device), detected by
-        each parameter's storage and version counter."""
+    def inference_weights(self) -> InferenceWeights:
+        """The linear weights laid out for inference (transposed for ``torch.addmm``, AdaLN
+        projections stacked; no gradient flows through them). Kept between calls and rebuilt
+        whenever a parameter changes (an optimizer step, ``load_state_dict``, a move to another
+        device), detected by each parameter's storage and version counter."""
         key = tuple((p.data_ptr(), p._version) for p in self.parameters())
         if self._inference is None or self._inference[0] != key:
+            blocks = self._blocks()
             with torch.no_grad():
-                weights = [
-                    BlockWeights(
-                        _transposed(b.attn.qkv),
-                        _transposed(b.attn.proj),
-                        _transposed(b.cross.q),
-                        _transposed(b.cross.proj),
-                        _transposed(b.mlp.fc1),
-                        _transposed(b.mlp.fc2),
-                    )
-                    for b in self._blocks()
-                ]
+                ada = [cast(nn.Linear, b.adaLN_modulation[-1]) for b in blocks]
+                weights = InferenceWeights(
+                    [
+                        BlockWeights(
+                            _transposed(b.attn.qkv),
+                            _transposed(b.attn.proj),
+                            _transposed(b.cross.q),
+                            _transposed(b.cross.proj),
+                            _transposed(b.mlp.fc1),
+                            _transposed(b.mlp.fc2),
+                        )
+                        for b in blocks
+                    ],
+                    (
+                        torch.cat([a.weight for a in ada]).t().contiguous(),
+                        torch.cat([a.bias for a in ada]),
+                    ),
+                )
             self._inference = (key, weights)
         return self._inference[1]
 
     def prepare(self, cond: Tensor, times: Tensor) -> HeadCache:
         """Step-invariant work for ``cond`` (B, N, D) and the Euler times ``times`` (K,)."""
+        iw = self.inference_weights()
         c = self.cond_norm(cond)
         tau = self.time(times)  # (K, d_t)
-        kv = []
-        per_block = []
-        for block in self._blocks():
-            kv.append(block.context(c))
-            per_block.append(_split_mods(block.adaLN_modulation(tau), 9))
-        steps = tau.shape[0]
-        block_mods = [[per_block[j][i] for j in range(len(per_block))] for i in range(steps)]
+        kv = [block.context(c) for block in self._blocks()]
+        steps, d = tau.shape[0], c.shape[-1]
+        mods = _linear(F.silu(tau), iw.ada).view(steps, len(kv), 9, d)  # (K, blocks, 9, D)
+        mods[:, :, 1::3] += 1.0  # scale -> 1 + scale
         norm = self.final.norm
         final = []
         for shift, scale1 in _split_mods(self.final.adaLN_modulation(tau), 2):
             final.append((norm.weight * scale1, torch.addcmul(shift, norm.bias, scale1)))
-        return HeadCache(kv, block_mods, final, self.inference_weights())
+        return HeadCache(kv, mods, final, iw.blocks)
 
     def forward_cached(
         self, x: Tensor, step: int, cache: HeadCache, capture: list[Tensor] | None = None
@@ -291,7 +307,7 @@ class DiTHead(nn.Module):
         h = torch.addmm(self.x_embed.bias, x.reshape(b * n, -1), self.x_embed.weight.t())
         h = (h.view(b, n, d) + self.pos).view(b * n, d)  # (B*H, D)
         for w, (k, v), mods in zip(cache.weights, cache.kv, cache.block_mods[step], strict=True):
-            s1, c1, g1, s2, c2, g2, s3, c3, g3 = mods
+            s1, c1, g1, s2, c2, g2, s3, c3, g3 = mods.unbind(0)
             y = F.layer_norm(h, (d,), c1, s1, 1e-6)  # LN(h) * (1 + scale) + shift
             qkv = _linear(y, w.qkv).view(b, n, 3, nh, hd).permute(2, 0, 3, 1, 4)
             a = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2])  # (B, heads, H, hd)
