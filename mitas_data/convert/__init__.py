@@ -1,5 +1,8 @@
-"""Converters between mitas episodes and other recording formats (ROS bags, ...)."""
+"""Converters into mitas episodes: ROS 1 / ROS 2 bags (``convert_bag``) and event files
+(``convert_event_file``: AEDAT4, Prophesee EVT2/EVT3/DAT, HDF5, NPZ). Out of mitas:
+:mod:`mitas_data.export`."""
 
+from .eventfiles import EVENT_FILE_SUFFIXES, convert_event_file
 from .rosbag import (
     BagInspection,
     ConvertOptions,
@@ -14,6 +17,7 @@ from .rosbag import (
 from .topicmap import StreamOptions, TopicMap, dump_map, load_map, parse_pairs
 
 __all__ = [
+    "EVENT_FILE_SUFFIXES",
     "BagInspection",
     "ConvertOptions",
     "ConvertResult",
@@ -22,6 +26,7 @@ __all__ = [
     "TopicStats",
     "convert_bag",
     "convert_bag_episodes",
+    "convert_event_file",
     "dump_map",
     "inspect",
     "inspect_bag",
@@ -29,4 +34,3 @@ __all__ = [
     "parse_pairs",
     "suggest_map",
 ]
-from .eventfiles import EVENT_FILE_SUFFIXES, convert_event_file  # noqa: F401
