@@ -5,12 +5,17 @@ writer, 15 Hz control loop with the simulated arm and its expert) fed by dry-run
 paper rig's sizes and rates: wrist 640×480 RGB at 25 Hz (video file, JPEG q90 in the episode),
 GelSight 320×240 at 25 Hz (raw 456×344 image folder, 15 % border crop), Evetac events on a
 640×480 grid at ``--event-rates`` (default 1 M and 5 M events/s, uniform random) in 1 ms packets
-plus 200 Hz integrated frames at 160×120 (downsample 4). The process is pinned to one CPU.
+plus 200 Hz integrated frames at 160×120 (downsample 4). The sources, the control loop and
+the writer run in their own threads as in ``mitas record``; ``--pin`` puts them all on one CPU
+(then the sources themselves may not keep up at high event rates, which the coverage shows).
 
 Figures per event rate:
-- writer CPU: the writer thread's CPU time (``time.thread_time``) per second of data, and
-  headroom = 1 / that (how many times real time the writer could sustain on its core);
-- process CPU per second of data (sources + writer + control together);
+- coverage: per stream, samples written / samples the full rate gives in the recorded time (and
+  for events, events written / events due): below 1 the sources did not deliver the full rate;
+- writer CPU: the writer thread's CPU time (``time.thread_time``) per second of *full-rate data
+  written* (the input bytes written over the full rate's input bytes per second), and headroom
+  = 1 / that: how many times the paper rig's rate the writer sustains on one core;
+- process CPU per second of recording (sources + writer + control together);
 - queue headroom: 1 / the highest fill of any source's bounded queue (2 s deep); drops.
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/record.py [--duration S] [--event-rates 1e6,5e6]``.
@@ -33,7 +38,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _common import _camera_frame, _gel_frame, pin_one_core
 
+from mitas_data.episode import EVENT_DTYPE, EpisodeReader
 from mitas_data.rig import load_rig_config, record_rig
+
+#: The paper rig's input per stream: (samples/s, input bytes per sample).
+FULL_RATE = {
+    "wrist": (25.0, 640 * 480 * 3),
+    "gelsight": (25.0, 320 * 240 * 3),
+    "evetac_frames": (200.0, 160 * 120),
+}
 
 TARGET = 5.0
 MEDIA_S = 2.0
@@ -94,9 +107,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=4.0, help="seconds recorded per rate")
     ap.add_argument("--event-rates", default="1e6,5e6", help="events/s, comma separated")
+    ap.add_argument("--pin", action="store_true", help="run every thread on one CPU")
     args = ap.parse_args()
-    cpu = pin_one_core()
-    print(f"pinned to CPU {cpu}; {args.duration:g} s per event rate")
+    where = f"pinned to CPU {pin_one_core()}" if args.pin else "threads on any CPU"
+    print(f"{where}; {args.duration:g} s per event rate")
     worst = float("inf")
     for rate in (float(r) for r in args.event_rates.split(",")):
         with tempfile.TemporaryDirectory() as tmp:
@@ -105,17 +119,28 @@ def main() -> None:
             p0 = time.process_time()
             (ep,) = record_rig(cfg, root / "out", duration_s=args.duration)
             proc = (time.process_time() - p0) / ep.duration_s
-            size = ep.path.stat().st_size / 1e6 if ep.path else 0.0
-        wcpu = ep.writer_cpu_s / ep.duration_s
+            if ep.path is None:
+                raise SystemExit("bench/record.py: the recording kept no episode")
+            size = ep.path.stat().st_size / 1e6
+            with EpisodeReader(ep.path) as reader:
+                n_events = len(reader.read_events())
+        span = ep.duration_s
+        cover = {s: ep.streams[s].written / (r * span) for s, (r, _) in FULL_RATE.items()}
+        cover["evetac"] = n_events / (rate * span)
+        written = sum(ep.streams[s].written * b for s, (_, b) in FULL_RATE.items())
+        written += n_events * EVENT_DTYPE.itemsize
+        full_per_s = sum(r * b for r, b in FULL_RATE.values()) + rate * EVENT_DTYPE.itemsize
+        data_s = written / full_per_s  # seconds of full-rate data the writer handled
+        wcpu = ep.writer_cpu_s / data_s
         head = 1.0 / wcpu if wcpu > 0 else float("inf")
         peak = max(ep.queue_peak.values())
         drops = {k: v.dropped for k, v in ep.streams.items() if v.dropped}
-        events = ep.streams["evetac"]
         print(
-            f"events {rate / 1e6:.0f} M/s: writer CPU {wcpu * 1e3:.0f} ms per s of data "
-            f"(headroom {head:.1f}x), process CPU {proc:.0%} of the core, "
-            f"queue peak {peak:.0%} (headroom {1 / max(peak, 1e-9):.0f}x), "
-            f"file {size / ep.duration_s:.1f} MB/s, packets {events.written}, drops {drops or 0}, "
+            f"events {rate / 1e6:.0f} M/s: coverage "
+            + " ".join(f"{k} {v:.2f}" for k, v in cover.items())
+            + f"\n  writer CPU {wcpu * 1e3:.0f} ms per s of full-rate data (headroom "
+            f"{head:.1f}x), process CPU {proc:.0%} of a core, queue peak {peak:.0%} (headroom "
+            f"{1 / max(peak, 1e-9):.0f}x), file {size / span:.1f} MB/s, drops {drops or 0}, "
             f"late control steps {ep.late_steps}"
         )
         worst = min(worst, head)

@@ -37,7 +37,11 @@ def recover(
         )
     for stream, n in sorted(report.kept.items()):
         last = (report.last_ns[stream] - report.first_ns) / 1e9
-        console.print(f"  {stream:<14} {n:>7} messages, last at {last:.3f} s", highlight=False)
+        cut = report.trimmed.get(stream, 0)
+        note = f" ({cut} after the other streams' end left out)" if cut else ""
+        console.print(
+            f"  {stream:<14} {n:>7} messages, last at {last:.3f} s{note}", highlight=False
+        )
 
 
 def register(app: typer.Typer) -> None:

@@ -4,6 +4,11 @@ The writer flushes a chunk about every second, so a killed recorder leaves a fil
 section holds every chunk but the one in progress. We read the records sequentially (CRCs
 checked) until the first incomplete or corrupt one, and copy schemas, channels, messages,
 metadata and attachments into a new file. An outcome record marks the copy ``recovered``.
+
+A kill in the middle of a flush can leave one stream's last chunk on disk and not the others';
+the copy then ends every stream at the earliest end among the required streams (when that is
+within :data:`TRIM_WITHIN_NS` of the latest end), so that the streams of the recovered file
+cover the same time, as ``validate`` requires.
 """
 
 from __future__ import annotations
@@ -23,8 +28,12 @@ from mcap.writer import Writer as McapWriter
 from .. import __version__
 from ..errors import EpisodeError, EpisodeWriteError, NotAnEpisodeError
 from .reader import MCAP_MAGIC
-from .spec import OUTCOME_RECORD, PROFILE, TOPIC_TO_STREAM
+from .spec import OUTCOME_RECORD, PROFILE, REQUIRED_STREAMS, TOPIC_TO_STREAM
 from .writer import PARTIAL_SUFFIX
+
+#: Streams that end at most this much before the latest one are treated as cut by the crash
+#: (two flush periods); an earlier end is the data's own (a sensor that stopped) and is kept.
+TRIM_WITHIN_NS = 2_000_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,6 +44,7 @@ class RecoveryReport:
         source, output: the broken file and the recovered one.
         complete: the source was intact (it had its footer); nothing was lost.
         kept: messages kept per stream.
+        trimmed: salvaged messages left out per stream to end the streams together.
         last_ns: last kept log time per stream, int ns.
         bytes_read: bytes of the source that were salvaged; bytes_lost: the rest.
         stop_reason: why reading stopped (empty when the source was complete).
@@ -46,6 +56,7 @@ class RecoveryReport:
     kept: dict[str, int] = field(default_factory=dict)
     last_ns: dict[str, int] = field(default_factory=dict)
     first_ns: int = 0
+    trimmed: dict[str, int] = field(default_factory=dict)
     bytes_read: int = 0
     bytes_lost: int = 0
     stop_reason: str = ""
@@ -98,7 +109,40 @@ def recover_episode(
     return report
 
 
+def _stream_ends(src: Path) -> tuple[dict[str, int], bool]:
+    """Last log time per stream among the readable records, and whether the file is complete."""
+    streams: dict[int, str] = {}
+    ends: dict[str, int] = {}
+    with open(src, "rb") as f:
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                if isinstance(record, Channel):
+                    streams[record.id] = record.metadata.get(
+                        "mitas.stream", TOPIC_TO_STREAM.get(record.topic, record.topic)
+                    )
+                elif isinstance(record, Message) and record.channel_id in streams:
+                    name = streams[record.channel_id]
+                    ends[name] = max(ends.get(name, 0), record.log_time)
+                elif isinstance(record, Footer):
+                    return ends, True
+        except (McapError, struct.error, ValueError, EOFError):
+            pass
+    return ends, False
+
+
+def _common_end(ends: dict[str, int]) -> int | None:
+    """The log time to end every stream at, or None to keep everything."""
+    required = [ends[s] for s in REQUIRED_STREAMS if s in ends]
+    if not required:
+        return None
+    cut, latest = min(required), max(ends.values())
+    return cut if 0 < latest - cut <= TRIM_WITHIN_NS else None
+
+
 def _copy(src: Path, out: object, dst: Path) -> RecoveryReport:
+    ends, intact = _stream_ends(src)
+    cut = None if intact else _common_end(ends)
+    trimmed: dict[str, int] = defaultdict(int)
     writer: McapWriter | None = None
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
@@ -142,6 +186,9 @@ def _copy(src: Path, out: object, dst: Path) -> RecoveryReport:
                             "mitas.stream", TOPIC_TO_STREAM.get(record.topic, record.topic)
                         )
                 elif isinstance(record, Message) and record.channel_id in channel_ids:
+                    if cut is not None and record.log_time > cut:
+                        trimmed[streams[record.channel_id]] += 1
+                        continue
                     writer.add_message(
                         channel_id=channel_ids[record.channel_id],
                         log_time=record.log_time,
@@ -180,6 +227,8 @@ def _copy(src: Path, out: object, dst: Path) -> RecoveryReport:
     final["recovered"] = "true"
     if not complete:
         final["recovered_lost_bytes"] = str(size - bytes_read)
+    for name, n in trimmed.items():
+        final[f"recovered_trimmed.{name}"] = str(n)
     writer.add_metadata(OUTCOME_RECORD, final)
     writer.finish()
     return RecoveryReport(
@@ -189,6 +238,7 @@ def _copy(src: Path, out: object, dst: Path) -> RecoveryReport:
         kept=dict(kept),
         last_ns=last_ns,
         first_ns=first_ns or 0,
+        trimmed=dict(trimmed),
         bytes_read=bytes_read,
         bytes_lost=size - bytes_read,
         stop_reason=stop_reason,

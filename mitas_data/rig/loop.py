@@ -19,6 +19,7 @@ Ctrl-C (SIGINT) finishes the current episode cleanly and stops; a second Ctrl-C 
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import os
 import queue
@@ -379,6 +380,18 @@ def _sensor_table(
 
 
 def _record_episode(s: _Session, index: int) -> RigEpisode:
+    # A full garbage collection stops every thread; on a large heap (a long session, a loaded
+    # policy) it takes long enough to open a gap in the streams. Collect now and freeze what
+    # exists, so collections during the episode only scan what the episode allocates.
+    gc.collect()
+    gc.freeze()
+    try:
+        return _record_frozen(s, index)
+    finally:
+        gc.unfreeze()
+
+
+def _record_frozen(s: _Session, index: int) -> RigEpisode:
     cfg = s.config
     clock = HostClock()
     sources = [build_source(sc, base=cfg.base) for sc in cfg.sources]

@@ -88,3 +88,27 @@ def test_sigkill_mid_episode_loses_at_most_about_a_second(tmp_path: Path) -> Non
     with EpisodeReader(target) as ep:
         lost_s = (last - ep.end_ns) / 1e9
     assert lost_s <= 1.1, f"lost {lost_s:.3f} s"
+
+
+def test_a_kill_mid_flush_ends_every_stream_together(tmp_path: Path) -> None:
+    """A flush writes one chunk per stream; a kill after the first of them leaves that stream a
+    second longer than the rest. Recovery ends every stream at the required streams' end."""
+    from mcap.reader import make_reader
+
+    w = write_synthetic(tmp_path / "ep.mcap", duration_s=2.6)
+    with open(w.path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    last_group = [c for c in chunks if c.message_start_time >= T0 + 2_000_000_000]
+    first = last_group[0]  # the first chunk of the last flush, then the kill
+    cut = tmp_path / "killed.mcap.partial"
+    cut.write_bytes(w.path.read_bytes()[: first.chunk_start_offset + first.chunk_length])
+    report = recover_episode(cut, tmp_path / "fixed.mcap")
+    assert not report.complete
+    assert sum(report.trimmed.values()) > 0  # the extra second of one stream left out
+    assert max(report.last_ns.values()) - min(report.last_ns.values()) < 200_000_000
+    assert validate_episode(report.output) == []
+    with EpisodeReader(report.output) as ep:
+        assert ep.outcome is not None
+        assert sum(int(v) for k, v in ep.outcome.items() if k.startswith("recovered_trimmed."))
