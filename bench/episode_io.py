@@ -15,7 +15,7 @@ Figures:
 - reader, lossless streams (gelsight, evetac_frames, evetac): decoded MB/s against
   ``np.fromfile`` of a flat binary file holding exactly the decoded bytes, in the same run.
   The target (≥ 0.5 of the reference) is for the streams stored uncompressed (gelsight and
-  evetac; ``evetac_frames`` is zstd by default): ``read_vs_raw`` is the worst of them.
+  evetac; ``evetac_frames`` is lz4 by default): ``read_vs_raw`` is the worst of them.
 - reader, JPEG stream: decoded frames/s, × real time, and vs ``cv2.imdecode`` of the same bytes.
 - a breakdown of where write and read time goes (per second of data), to locate a missed target.
 

@@ -75,7 +75,8 @@ class EpisodeWriter:
         chunk_size: write a stream's chunk early once it holds this many bytes.
         compression: chunk compression per stream, ``none``, ``lz4`` or ``zstd`` (default
             :data:`DEFAULT_COMPRESSION`: only the integrated event images, which are mostly
-            the 127 grey, are compressed; JPEG and sensor noise gain little and cost CPU).
+            the 127 grey, are compressed, with lz4; JPEG and sensor noise gain little and cost
+            CPU).
         flush_on_wall_time: also flush after ``flush_interval_s`` of wall time (for live rigs;
             off makes chunking depend on the data alone, so equal input gives equal bytes).
     """
@@ -297,7 +298,11 @@ class EpisodeWriter:
             events = _as_events(events, self.path, t)
         if len(events):
             ts = events["t"]
-            if ts[0] < pub or ts[-1] >= pub + codec.MAX_PACKET_SPAN_NS or np.any(np.diff(ts) < 0):
+            if (
+                ts[0] < pub
+                or ts[-1] >= pub + codec.MAX_PACKET_SPAN_NS
+                or not (ts[1:] >= ts[:-1]).all()
+            ):
                 raise EpisodeWriteError(
                     "event times must be sorted and within [stamp, stamp + 100 ms)",
                     path=self.path,
@@ -418,7 +423,7 @@ class EpisodeWriter:
 
 
 #: Chunk compression per stream unless the caller says otherwise (others: none).
-DEFAULT_COMPRESSION: dict[str, str] = {"evetac_frames": "zstd"}
+DEFAULT_COMPRESSION: dict[str, str] = {"evetac_frames": "lz4"}
 _COMPRESSION = {
     "none": CompressionType.NONE,
     "lz4": CompressionType.LZ4,

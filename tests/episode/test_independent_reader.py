@@ -120,7 +120,11 @@ def write_episode(path: Path, *, duration_s: float = 2.0, seed: int = 0) -> Writ
         n = int(duration_s * rate)
         plan += [(T0 + 1_000_000 * j + round(i * 1e9 / rate), s) for i in range(n)]
     with EpisodeWriter(
-        path, info=info, sensors=sensors, calibration={"gelsight.mm_per_px": "0.063"}
+        path,
+        info=info,
+        sensors=sensors,
+        calibration={"gelsight.mm_per_px": "0.063"},
+        compression={"evetac": "zstd"},  # both compressions a reader must accept
     ) as w:
         w.add_reference("gelsight", _smooth_rgb(rng, *SIZES["gelsight"], 0))
         w.add_reference("evetac", np.full(SIZES["evetac"], 127, np.uint8))
@@ -179,8 +183,8 @@ def _sha(parts: list[bytes]) -> str:
 def check_common(js: dict[str, Any], path: Path) -> None:
     """What holds for any mitas episode, whoever wrote it."""
     assert js["profile"] == "mitas"
-    # one chunk per stream: integrated event images zstd, everything else stored as is
-    assert sorted(js["chunk_compressions"]) == ["", "zstd"]
+    # one chunk per stream: integrated event images lz4 by default, everything else as is
+    assert {"", "lz4"} <= set(js["chunk_compressions"]) <= {"", "lz4", "zstd"}
     assert js["message_count"] == int(js["statistics_message_count"])
     assert js["message_count"] == sum(t["count"] for t in js["topics"].values())
     for topic, t in js["topics"].items():
@@ -238,6 +242,8 @@ def test_independent_reader_decodes_every_message(tmp_path: Path) -> None:
         assert c["total_bytes"] == sum(f.nbytes for f in frames)
         assert c["pixel_sum"] == sum(int(f.sum(dtype=np.int64)) for f in frames)
         assert topics[f"/{stream}"]["payload_sha256"] == _sha([f.tobytes() for f in frames])
+
+    assert sorted(js["chunk_compressions"]) == ["", "lz4", "zstd"]  # raw events zstd here
 
     # evetac: PointCloud decoded through its own field descriptions.
     c = topics["/evetac"]["checks"]

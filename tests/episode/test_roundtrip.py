@@ -137,7 +137,7 @@ def test_events_round_trip_exactly_under_a_sub_microsecond_stamp(tmp_path) -> No
 def test_one_chunk_per_stream_with_its_own_compression(tmp_path) -> None:
     from mcap.reader import make_reader
 
-    w = write_synthetic(tmp_path / "ep.mcap", duration_s=2.5, compression={"gelsight": "lz4"})
+    w = write_synthetic(tmp_path / "ep.mcap", duration_s=2.5, compression={"gelsight": "zstd"})
     with open(w.path, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
@@ -146,8 +146,8 @@ def test_one_chunk_per_stream_with_its_own_compression(tmp_path) -> None:
     for chunk in summary.chunk_indexes:
         (channel,) = chunk.message_index_offsets  # exactly one stream per chunk
         seen.setdefault(topics[channel], set()).add(chunk.compression)
-    assert seen["/evetac_frames"] == {"zstd"}
-    assert seen["/gelsight"] == {"lz4"}
+    assert seen["/evetac_frames"] == {"lz4"}
+    assert seen["/gelsight"] == {"zstd"}
     assert seen["/wrist"] == seen["/evetac"] == seen["/action"] == {""}
     # at most ~one chunk per stream per second of data
     assert (

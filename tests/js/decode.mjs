@@ -1,6 +1,7 @@
 #!/usr/bin/env node
-// Independent reader of mitas episode files: @mcap/core (indexed reader, zstd via
-// @foxglove/wasm-zstd) + protobufjs, the stack Foxglove itself uses. No Python involved.
+// Independent reader of mitas episode files: @mcap/core (indexed reader, zstd and lz4 via
+// @foxglove/wasm-zstd and @foxglove/wasm-lz4) + protobufjs, the stack Foxglove itself uses.
+// No Python involved.
 //
 // Usage: node tests/js/decode.mjs FILE.mcap  > summary.json
 //
@@ -12,6 +13,7 @@
 import { open } from "node:fs/promises";
 import { createHash } from "node:crypto";
 import { McapIndexedReader } from "@mcap/core";
+import decompressLz4 from "@foxglove/wasm-lz4";
 import * as zstd from "@foxglove/wasm-zstd";
 import protobuf from "protobufjs";
 import descriptor from "protobufjs/ext/descriptor/index.js";
@@ -251,6 +253,7 @@ function typeFromSchema(schema, cache) {
 
 async function main(path) {
   await zstd.isLoaded;
+  await decompressLz4.isLoaded;
   const handle = await open(path, "r");
   try {
     const { size } = await handle.stat();
@@ -258,6 +261,7 @@ async function main(path) {
       readable: new FileReadable(handle, size),
       decompressHandlers: {
         zstd: (buffer, decompressedSize) => zstd.decompress(buffer, Number(decompressedSize)),
+        lz4: (buffer, decompressedSize) => decompressLz4(buffer, Number(decompressedSize)),
       },
     });
     const types = new Map();
