@@ -1,4 +1,4 @@
-"""Write one episode file (format v1).
+"""Write one episode file (format 2).
 
 Example, for a lab with its own rig::
 
@@ -23,14 +23,19 @@ about a second; ``mitas recover`` salvages the rest of the ``.partial`` file.
 from __future__ import annotations
 
 import os
+import struct
 import time
+import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
 import cv2
+import lz4.frame
 import numpy as np
+import zstandard
+from mcap.records import ChunkIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
@@ -122,8 +127,9 @@ class EpisodeWriter:
             raise EpisodeWriteError(f"bad compression setting(s) {bad}", path=self.path)
         self._compression = {k: _COMPRESSION[v] for k, v in comp.items()}
         self._chunk_size = chunk_size
-        # chunks are closed by flush() only, one per stream (see _write_chunks)
-        self._mcap = McapWriter(self._file, chunk_size=1 << 62, compression=CompressionType.NONE)
+        # The mcap Writer writes header, schemas, channels, metadata, attachments and the summary;
+        # the chunks, one per stream per flush, are serialised here (see _write_chunk).
+        self._mcap = McapWriter(self._file, use_chunking=False, compression=CompressionType.NONE)
         self._mcap.start(profile=PROFILE, library=f"mitas {__version__}")
         self._mcap.add_metadata(EPISODE_RECORD, info.to_record())
         self._mcap.add_metadata(SENSORS_RECORD, sensors_to_record(sensors))
@@ -235,15 +241,74 @@ class EpisodeWriter:
         for stream in streams:
             messages = self._pending.pop(stream, [])
             self._pending_bytes.pop(stream, None)
-            if not messages:
-                continue
-            _set_compression(self._mcap, self._compression.get(stream, CompressionType.NONE))
-            channel = self._channels[stream]
-            for t, data, publish, seq in messages:
-                self._mcap.add_message(
-                    channel_id=channel, log_time=t, data=data, publish_time=publish, sequence=seq
-                )
-            self._mcap.flush()  # closes this stream's chunk
+            if messages:
+                self._write_chunk(self._channels[stream], messages, self._compression.get(stream))
+
+    def _write_chunk(
+        self,
+        channel: int,
+        messages: list[tuple[int, bytes, int, int]],
+        compression: CompressionType | None,
+    ) -> None:
+        """One MCAP chunk of one channel's ``messages`` (log, data, publish, sequence), its
+        message index, and their entries in the summary, straight to the file: the records are
+        joined once and written once (the mcap Writer copies every byte four times)."""
+        mw = self._mcap
+        mw._Writer__flush()  # type: ignore[attr-defined]  # schemas, channels, metadata first
+        parts: list[bytes] = []
+        index = bytearray()
+        offset = 0
+        for t, data, publish, seq in messages:
+            head = _MESSAGE_HEAD.pack(0x05, 22 + len(data), channel, seq, t, publish)
+            index += _INDEX_ENTRY.pack(t, offset)
+            offset += len(head) + len(data)
+            parts += (head, data)
+        records = b"".join(parts)
+        if compression == CompressionType.LZ4:
+            kind, body = "lz4", lz4.frame.compress(records)
+        elif compression == CompressionType.ZSTD:
+            kind, body = "zstd", zstandard.compress(records)
+        else:
+            kind, body = "", records
+        start, end = messages[0][0], max(m[0] for m in messages)  # log times increase
+        name = kind.encode()
+        header = _CHUNK_HEAD.pack(
+            0x06,
+            8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(body),
+            start,
+            end,
+            len(records),
+            zlib.crc32(records),
+            len(name),
+        )
+        f = self._file
+        chunk_at = f.tell()
+        f.write(header + name + len(body).to_bytes(8, "little"))
+        f.write(body)
+        index_at = f.tell()
+        f.write(_INDEX_HEAD.pack(0x07, 2 + 4 + len(index), channel, len(index)) + index)
+        mw._Writer__chunk_indices.append(  # type: ignore[attr-defined]
+            ChunkIndex(
+                message_start_time=start,
+                message_end_time=end,
+                chunk_start_offset=chunk_at,
+                chunk_length=index_at - chunk_at,
+                message_index_offsets={channel: index_at},
+                message_index_length=f.tell() - index_at,
+                compression=kind,
+                compressed_size=len(body),
+                uncompressed_size=len(records),
+            )
+        )
+        stats = mw._Writer__statistics  # type: ignore[attr-defined]
+        stats.message_start_time = (
+            start if stats.message_count == 0 else min(start, stats.message_start_time)
+        )
+        stats.message_end_time = max(end, stats.message_end_time)
+        stats.message_count += len(messages)
+        stats.channel_message_counts[channel] += len(messages)
+        stats.chunk_count += 1
+        f.flush()
 
     def _check_shape(self, stream: str, t: int, shape: tuple[int, ...]) -> None:
         first = self._shapes.setdefault(stream, shape)
@@ -424,17 +489,16 @@ class EpisodeWriter:
 
 #: Chunk compression per stream unless the caller says otherwise (others: none).
 DEFAULT_COMPRESSION: dict[str, str] = {"evetac_frames": "lz4"}
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
+_INDEX_ENTRY = struct.Struct("<QQ")  # log time, offset in the chunk's records
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel, entries' byte length
+_CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start, end, size, crc, len(name)
+
 _COMPRESSION = {
     "none": CompressionType.NONE,
     "lz4": CompressionType.LZ4,
     "zstd": CompressionType.ZSTD,
 }
-
-
-def _set_compression(writer: McapWriter, kind: CompressionType) -> None:
-    """Compression of the next chunk. mcap 1.6 has one setting per file; the writer reads it
-    when it closes a chunk, so switching it between chunks gives per-stream compression."""
-    writer._Writer__compression = kind  # type: ignore[attr-defined]
 
 
 def _publish(t: int, publish_ns: int | None) -> int:

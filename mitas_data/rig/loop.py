@@ -344,9 +344,18 @@ def record_rig(
         while len([r for r in results if not r.discarded]) < episodes:
             if session.interrupt.is_set() or session.quit:
                 break
-            if keys is not None and not _wait_for_start(session):
-                break
-            ep = _record_episode(session, index)
+            # A full garbage collection stops every thread; on a large heap (a long session, a
+            # loaded policy) it lasts long enough to open gaps in the streams. Collect before
+            # the episode and freeze what exists, so that collections during the episode only
+            # scan what it allocates.
+            gc.collect()
+            gc.freeze()
+            try:
+                if keys is not None and not _wait_for_start(session):
+                    break
+                ep = _record_episode(session, index)
+            finally:
+                gc.unfreeze()
             results.append(ep)
             if on_episode is not None:
                 on_episode(ep)
@@ -380,18 +389,6 @@ def _sensor_table(
 
 
 def _record_episode(s: _Session, index: int) -> RigEpisode:
-    # A full garbage collection stops every thread; on a large heap (a long session, a loaded
-    # policy) it takes long enough to open a gap in the streams. Collect now and freeze what
-    # exists, so collections during the episode only scan what the episode allocates.
-    gc.collect()
-    gc.freeze()
-    try:
-        return _record_frozen(s, index)
-    finally:
-        gc.unfreeze()
-
-
-def _record_frozen(s: _Session, index: int) -> RigEpisode:
     cfg = s.config
     clock = HostClock()
     sources = [build_source(sc, base=cfg.base) for sc in cfg.sources]
