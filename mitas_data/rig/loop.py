@@ -125,12 +125,7 @@ class _Feed(threading.Thread):
         try:
             while not self.stop.is_set():
                 for s in self.source.read():
-                    self.produced[s.stream] = self.produced.get(s.stream, 0) + 1
-                    try:
-                        self.queue.put_nowait(s)
-                    except queue.Full:
-                        self.dropped[s.stream] = self.dropped.get(s.stream, 0) + 1
-                    self.peak = max(self.peak, self.queue.qsize())
+                    self._put(s)
                 self.wake.set()
         except BaseException as err:  # reported by the control loop, which stops the episode
             self.error = err
@@ -138,13 +133,17 @@ class _Feed(threading.Thread):
 
     def offer(self, s: Sample) -> None:
         """Put a sample from the control loop (same accounting)."""
+        self._put(s)
+        self.wake.set()
+
+    def _put(self, s: Sample) -> None:
+        """Queue ``s``, or count it dropped when the queue is full."""
         self.produced[s.stream] = self.produced.get(s.stream, 0) + 1
         try:
             self.queue.put_nowait(s)
         except queue.Full:
             self.dropped[s.stream] = self.dropped.get(s.stream, 0) + 1
         self.peak = max(self.peak, self.queue.qsize())
-        self.wake.set()
 
 
 class _ControlSource:
