@@ -111,6 +111,7 @@ class _Validator:
         self.opts = opts
         self.path = reader.path
         self.problems: list[Problem] = []
+        self.publish: dict[str, list[int]] = {}  # publish times per stream, when decoding
         self.t0 = reader.start_ns
 
     def add(self, message: str, stream: str | None = None, time_ns: int | None = None) -> None:
@@ -187,6 +188,7 @@ class _Validator:
         stream = channel.metadata.get("mitas.stream") or TOPIC_TO_STREAM.get(channel.topic)
         if stream not in STREAMS:
             return  # foreign channels are allowed and ignored
+        self.publish.setdefault(stream, []).append(msg.publish_time)
         schema = schemas.get(channel.schema_id)
         if schema is None or schema.name != STREAMS[stream].schema:
             got = schema.name if schema else "none"
@@ -247,7 +249,11 @@ class _Validator:
                     f"declared {declared:g} Hz",
                     name,
                 )
-            gaps = np.diff(stream.log_times)
+            # Gaps in the data are judged on publish (sensor) times when the messages were read:
+            # a recorder that stalls but loses nothing delivers late, not less.
+            pub = self.publish.get(name, [])
+            times = np.asarray(pub, np.int64) if len(pub) == stream.count else stream.log_times
+            gaps = np.diff(times)
             limit_ns = max(self.opts.min_gap_s, self.opts.gap_periods / declared) * 1e9
             worst = int(np.argmax(gaps))
             if gaps[worst] > limit_ns:

@@ -63,7 +63,7 @@ class SimRobot:
     def send(self, delta: np.ndarray) -> None:
         if self._done is not None:
             return
-        r = self.env.step(np.asarray(delta, np.float64))
+        r = self.env.step(np.asarray(delta, np.float64), render=False)  # sensors: the rig's
         self._take(r.samples)
         if r.done:
             self._done = r.success

@@ -137,8 +137,13 @@ class SimEnv:
         a = self.task.expert(self._expert_rng, know_in_hand=know_in_hand)
         return np.array([a[0] / 1000.0, a[1] / 1000.0, a[2] / 1000.0, a[3]])
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Apply ``action`` (4,) = dx, dy, dz [m], dyaw [rad] in the EE frame over one period."""
+    def step(self, action: np.ndarray, *, render: bool = True) -> StepResult:
+        """Apply ``action`` (4,) = dx, dy, dz [m], dyaw [rad] in the EE frame over one period.
+
+        ``render=False`` runs the physics only: no wrist, GelSight or Evetac samples (for a rig
+        whose sensors come from elsewhere, e.g. the dry-run rig's files); pose, gripper and
+        action are logged as always.
+        """
         self._check_running()
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,) or not np.all(np.isfinite(a)):
@@ -171,13 +176,16 @@ class SimEnv:
             ticks.append(st)
             self._history.append(st)
             ms = j * clock.tick_ns // NS_PER_MS
+            if not render:
+                continue
             if ms % clock.wrist_period_ms == 0:
                 out["wrist"].append((self._tick_t(j), self._render_wrist(st)))
             if ms % clock.gelsight_period_ms == clock.gelsight_phase_ms:
                 out["gelsight"].append((self._tick_t(j), self._render_gelsight()))
-        t_ticks = np.array([self._tick_t(j) for j in range(j0, j1 + 1)], np.int64)
-        packets, frames = self._evetac.step(t_ticks, ticks, self._rng)
-        out["evetac"], out["evetac_frames"] = packets, frames
+        if render:
+            t_ticks = np.array([self._tick_t(j) for j in range(j0, j1 + 1)], np.int64)
+            packets, frames = self._evetac.step(t_ticks, ticks, self._rng)
+            out["evetac"], out["evetac_frames"] = packets, frames
         self._k += 1
         self._j = j1
         t_end = self._step_t(self._k)

@@ -164,3 +164,20 @@ def test_events_outside_sensor(tmp_path: Path, good_episode: Written, stream: st
         "outside",
     )
     assert p.stream == stream
+
+
+def test_a_recorder_stall_that_loses_nothing_is_not_a_gap(tmp_path: Path) -> None:
+    """Log times stop for 0.5 s (the recorder stalled) and resume with a burst; the publish
+    (sensor) times stay regular: nothing is missing, the file is valid."""
+    from .conftest import T0
+
+    w = write_synthetic(tmp_path / "ep.mcap", duration_s=3.0)
+    burst = iter(range(1, 10**6))
+
+    def stall(stream: str, msg):  # type: ignore[no-untyped-def]
+        if stream == "wrist" and T0 + 1_000_000_000 <= msg.log_time < T0 + 1_500_000_000:
+            return dataclasses.replace(msg, log_time=T0 + 1_500_000_000 + next(burst))
+        return msg
+
+    stalled = rewrite(w.path, tmp_path / "stalled.mcap", message=stall)
+    assert validate_episode(stalled) == []

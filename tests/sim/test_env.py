@@ -193,3 +193,22 @@ def test_key_expert_backs_off_a_bound_blade_and_the_arm_yields_towards_the_keywa
     assert r.success
     assert task._attempt >= 1  # type: ignore[attr-defined]
     assert worst < 1.0  # mm: clearance + chamfer + the arm's give
+
+
+def test_physics_only_steps_log_pose_and_render_nothing() -> None:
+    """``render=False`` (a rig with its own sensors): pose, gripper and action only, and the
+    same seed still gives the same trajectory."""
+    runs = []
+    for _ in range(2):
+        env = make_env("key_insertion", seed=0)
+        env.reset(seed=4)
+        poses = []
+        for _ in range(5):
+            r = env.step(env.expert_action(), render=False)
+            assert not r.samples["wrist"] and not r.samples["gelsight"]
+            assert not r.samples["evetac"] and not r.samples["evetac_frames"]
+            assert len(r.samples["ee_pose"]) == len(r.samples["action"]) == 1
+            poses.append(r.samples["ee_pose"][0][1])
+        runs.append(np.stack(poses))
+    assert np.array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0][0], runs[0][-1])  # the arm moved
