@@ -25,7 +25,6 @@ from __future__ import annotations
 import os
 import struct
 import time
-import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -35,6 +34,7 @@ import cv2
 import lz4.frame
 import numpy as np
 import zstandard
+from isal.isal_zlib import crc32  # zlib's CRC-32, ~5x faster (ISA-L)
 from mcap.records import ChunkIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType
@@ -278,7 +278,7 @@ class EpisodeWriter:
             start,
             end,
             len(records),
-            zlib.crc32(records),
+            crc32(records),
             len(name),
         )
         f = self._file
