@@ -1,4 +1,4 @@
-"""Episode files (format v1): writing, reading, validating and recovering.
+"""Episode files (format 2; format 1 read too): writing, reading, validating and recovering.
 
 See ``schemas/SPEC.md`` for the format itself.
 """

@@ -1,4 +1,4 @@
-"""Read episode files (format v1): each stream as timestamps + arrays, by time range, lazily.
+"""Read episode files (format 2, and format 1): each stream as timestamps + arrays, lazily.
 
 Example::
 

@@ -1,4 +1,4 @@
-"""Episode format v1: stream names, topics, schemas, rates and metadata keys.
+"""Episode format 2: stream names, topics, schemas, rates and metadata keys.
 
 This module is the Python mirror of ``schemas/SPEC.md``; the two are kept in step by tests.
 All times are int nanoseconds on the host clock (Unix epoch for real rigs, episode start = 0 is
