@@ -34,6 +34,7 @@ app = typer.Typer(
     help="Data toolkit and episode format for multi-resolution tactile imitation learning.",
     no_args_is_help=True,
     add_completion=False,
+    rich_markup_mode="markdown",  # docstring paragraphs reflow to the terminal width
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
