@@ -109,17 +109,29 @@ def recover_episode(
     return report
 
 
+def _stream_of(channel: Channel) -> str:
+    """The mitas stream a channel carries (its topic when it is not one of ours)."""
+    return channel.metadata.get("mitas.stream", TOPIC_TO_STREAM.get(channel.topic, channel.topic))
+
+
 def _stream_ends(src: Path) -> tuple[dict[str, int], bool]:
-    """Last log time per stream among the readable records, and whether the file is complete."""
+    """Last log time per stream among the readable records, and whether the file is complete.
+
+    A file that ends in the closing magic bytes was finished by its writer: it is complete, and
+    is not read for this."""
+    size = src.stat().st_size
+    if size > 2 * len(MCAP_MAGIC):
+        with open(src, "rb") as f:
+            f.seek(size - len(MCAP_MAGIC))
+            if f.read() == MCAP_MAGIC:
+                return {}, True
     streams: dict[int, str] = {}
     ends: dict[str, int] = {}
     with open(src, "rb") as f:
         try:
             for record in StreamReader(f, validate_crcs=True).records:
                 if isinstance(record, Channel):
-                    streams[record.id] = record.metadata.get(
-                        "mitas.stream", TOPIC_TO_STREAM.get(record.topic, record.topic)
-                    )
+                    streams[record.id] = _stream_of(record)
                 elif isinstance(record, Message) and record.channel_id in streams:
                     name = streams[record.channel_id]
                     ends[name] = max(ends.get(name, 0), record.log_time)
@@ -182,9 +194,7 @@ def _copy(src: Path, out: object, dst: Path) -> RecoveryReport:
                             schema_id=schema_ids.get(record.schema_id, 0),
                             metadata=dict(record.metadata),
                         )
-                        streams[record.id] = record.metadata.get(
-                            "mitas.stream", TOPIC_TO_STREAM.get(record.topic, record.topic)
-                        )
+                        streams[record.id] = _stream_of(record)
                 elif isinstance(record, Message) and record.channel_id in channel_ids:
                     if cut is not None and record.log_time > cut:
                         trimmed[streams[record.channel_id]] += 1

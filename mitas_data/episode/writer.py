@@ -270,7 +270,7 @@ class EpisodeWriter:
             kind, body = "zstd", zstandard.compress(records)
         else:
             kind, body = "", records
-        start, end = messages[0][0], max(m[0] for m in messages)  # log times increase
+        start, end = messages[0][0], messages[-1][0]  # log times increase per stream
         name = kind.encode()
         header = _CHUNK_HEAD.pack(
             0x06,
