@@ -52,6 +52,8 @@ _EVENT_FIELDS_V1 = (
 )
 #: Bytes per event in the current layout.
 EVENT_STRIDE = EVENT_DTYPE.itemsize
+#: Every event layout a reader accepts: (PointCloud fields, point stride).
+_EVENT_LAYOUTS = ((_EVENT_FIELDS, EVENT_STRIDE), (_EVENT_FIELDS_V1, PACKED_EVENT_DTYPE_V1.itemsize))
 
 
 def _stamp(msg: Any, t_ns: int) -> None:
@@ -184,7 +186,7 @@ def unpack_events(blob: bytes | memoryview, *, stride: int, stamp_ns: int) -> np
 
 def _layout_stride(layout: tuple[tuple[str, int, int], ...], stride: int) -> int:
     """``stride`` if (fields, stride) is one of the mitas event layouts, else ``DataError``."""
-    if (layout, stride) in ((_EVENT_FIELDS, EVENT_STRIDE), (_EVENT_FIELDS_V1, 9)):
+    if (layout, stride) in _EVENT_LAYOUTS:
         return stride
     raise DataError(f"PointCloud is not in a mitas event layout (fields {layout}, stride {stride})")
 
@@ -388,10 +390,7 @@ def scan_event_packet(buf: memoryview) -> tuple[int, tuple[int, int], int]:
         if isinstance(s, tuple)
     )
     stride = wire.scalar(f, 4)
-    if (layout, stride) not in (
-        (_tagged_fields(_EVENT_FIELDS), EVENT_STRIDE),
-        (_tagged_fields(_EVENT_FIELDS_V1), PACKED_EVENT_DTYPE_V1.itemsize),
-    ):
+    if (layout, stride) not in ((_tagged_fields(f), n) for f, n in _EVENT_LAYOUTS):
         raise DataError("PointCloud is not in a mitas event layout")
     data = wire.span_of(f, _PC["data"]) or (0, 0)
     if (data[1] - data[0]) % stride:
