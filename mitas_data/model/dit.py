@@ -18,13 +18,20 @@ once and reused across Euler steps).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import cast
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mitas_data.model.dit_cache import (
+    HeadCache,
+    InferenceWeights,
+    blocked,
+    compiled_step,
+    context_keys_values,
+    context_weights,
+)
 from mitas_data.model.fusion import Attention, Mlp, init_linear
 
 
@@ -132,52 +139,6 @@ class FinalLayer(nn.Module):
         return self.linear(modulate(self.norm(x), shift, scale))
 
 
-@dataclass(frozen=True)
-class HeadCache:
-    """Step-invariant work for one observation.
-
-    ``kv``: per block, keys and values of the conditioning tokens (B, heads, N, D/heads).
-    ``block_mods``: (K, blocks, 9, D): per Euler step and block the nine AdaLN vectors in the
-    order (shift, 1 + scale, gate) x (self-attention, cross-attention, MLP); the time is shared
-    by the whole batch, so one vector serves every sample.
-    ``final_mods``: per Euler step, the final LayerNorm's affine folded with its AdaLN:
-    (weight * (1 + scale), bias * (1 + scale) + shift), each (D,).
-    ``weights``: per block, its linear layers as (weight (in, out), bias) for ``torch.addmm``.
-    """
-
-    kv: list[tuple[Tensor, Tensor]]
-    block_mods: Tensor
-    final_mods: list[tuple[Tensor, Tensor]]
-    weights: list[BlockWeights]
-
-
-@dataclass(frozen=True)
-class BlockWeights:
-    """A DiT block's linear layers transposed to (in, out) with their biases: ``addmm`` reads a
-    weight in this layout faster than ``F.linear`` reads (out, in) at batch-1 sizes."""
-
-    qkv: tuple[Tensor, Tensor]
-    proj: tuple[Tensor, Tensor]
-    q: tuple[Tensor, Tensor]
-    cross_proj: tuple[Tensor, Tensor]
-    fc1: tuple[Tensor, Tensor]
-    fc2: tuple[Tensor, Tensor]
-
-
-@dataclass(frozen=True)
-class InferenceWeights:
-    """What ``DiTHead.inference_weights`` keeps: per block its :class:`BlockWeights`, and every
-    block's AdaLN projection stacked for one ``addmm``: ``ada`` = (weight (d_t, blocks*9D),
-    bias (blocks*9D,))."""
-
-    blocks: list[BlockWeights]
-    ada: tuple[Tensor, Tensor]
-
-
-def _transposed(lin: nn.Linear) -> tuple[Tensor, Tensor]:
-    return lin.weight.detach().t().contiguous(), lin.bias.detach()
-
-
 def _split_mods(mod: Tensor, parts: int) -> list[tuple[Tensor, ...]]:
     """(K, parts*D) adaLN output -> per step a tuple of ``parts`` (D,) vectors with every
     scale replaced by 1 + scale (positions 1, 4, 7)."""
@@ -185,10 +146,6 @@ def _split_mods(mod: Tensor, parts: int) -> list[tuple[Tensor, ...]]:
     m = mod.view(k, parts, pd // parts).clone()
     m[:, 1::3] += 1.0
     return [tuple(m[i].unbind(0)) for i in range(k)]
-
-
-def _linear(x: Tensor, wb: tuple[Tensor, Tensor]) -> Tensor:
-    return torch.addmm(wb[1], x, wb[0])
 
 
 def _zero(module: nn.Module) -> None:
@@ -251,31 +208,36 @@ class DiTHead(nn.Module):
         return self.final(h, self.final.adaLN_modulation(tau))
 
     def inference_weights(self) -> InferenceWeights:
-        """The linear weights laid out for inference (transposed for ``torch.addmm``, AdaLN
-        projections stacked; no gradient flows through them). Kept between calls and rebuilt
-        whenever a parameter changes (an optimizer step, ``load_state_dict``, a move to another
-        device), detected by each parameter's storage and version counter."""
+        """The weights laid out for inference (:class:`InferenceWeights`; no gradient flows
+        through them). Kept between calls and rebuilt whenever a parameter changes (an optimizer
+        step, ``load_state_dict``, a move to another device), detected by each parameter's
+        storage and version counter."""
         key = tuple((p.data_ptr(), p._version) for p in self.parameters())
         if self._inference is None or self._inference[0] != key:
             blocks = self._blocks()
+            hd = self.pos.shape[-1] // self.heads
             with torch.no_grad():
+                layers = [
+                    blocked(lin, hd)
+                    for b in blocks
+                    for lin in (
+                        b.attn.qkv,
+                        b.attn.proj,
+                        b.cross.q,
+                        b.cross.proj,
+                        b.mlp.fc1,
+                        b.mlp.fc2,
+                    )
+                ]
                 ada = [cast(nn.Linear, b.adaLN_modulation[-1]) for b in blocks]
                 weights = InferenceWeights(
-                    [
-                        BlockWeights(
-                            _transposed(b.attn.qkv),
-                            _transposed(b.attn.proj),
-                            _transposed(b.cross.q),
-                            _transposed(b.cross.proj),
-                            _transposed(b.mlp.fc1),
-                            _transposed(b.mlp.fc2),
-                        )
-                        for b in blocks
-                    ],
+                    [w for w, _ in layers],
+                    [b for _, b in layers],
                     (
                         torch.cat([a.weight for a in ada]).t().contiguous(),
                         torch.cat([a.bias for a in ada]),
                     ),
+                    context_weights([b.cross.kv for b in blocks], [b.norm_ctx for b in blocks], hd),
                 )
             self._inference = (key, weights)
         return self._inference[1]
@@ -283,49 +245,52 @@ class DiTHead(nn.Module):
     def prepare(self, cond: Tensor, times: Tensor) -> HeadCache:
         """Step-invariant work for ``cond`` (B, N, D) and the Euler times ``times`` (K,)."""
         iw = self.inference_weights()
-        c = self.cond_norm(cond)
+        depth, d = len(self.blocks), cond.shape[-1]
+        keys, values = context_keys_values(
+            self.cond_norm(cond),
+            iw.ctx,
+            blocks=depth,
+            heads=self.heads,
+            eps=self._blocks()[0].norm_ctx.eps,
+        )
         tau = self.time(times)  # (K, d_t)
-        kv = [block.context(c) for block in self._blocks()]
-        steps, d = tau.shape[0], c.shape[-1]
-        mods = _linear(F.silu(tau), iw.ada).view(steps, len(kv), 9, d)  # (K, blocks, 9, D)
+        steps = tau.shape[0]
+        mods = torch.addmm(iw.ada[1], F.silu(tau), iw.ada[0]).view(steps, depth, 9, d)
         mods[:, :, 1::3] += 1.0  # scale -> 1 + scale
         norm = self.final.norm
         final = []
         for shift, scale1 in _split_mods(self.final.adaLN_modulation(tau), 2):
             final.append((norm.weight * scale1, torch.addcmul(shift, norm.bias, scale1)))
-        return HeadCache(kv, mods, final, iw.blocks)
+        return HeadCache(keys, values, mods, final, iw)
 
     def forward_cached(
         self, x: Tensor, step: int, cache: HeadCache, capture: list[Tensor] | None = None
     ) -> Tensor:
-        """Velocity at Euler step ``step`` using ``cache`` from ``prepare``: the reference
-        computation on (B*H, D) rows with AdaLN fused into LayerNorm's affine and pre-transposed
-        weights."""
-        b, n, _ = x.shape
-        d = self.pos.shape[-1]
-        nh, hd = self.heads, d // self.heads
-        h = torch.addmm(self.x_embed.bias, x.reshape(b * n, -1), self.x_embed.weight.t())
-        h = (h.view(b, n, d) + self.pos).view(b * n, d)  # (B*H, D)
-        for w, (k, v), mods in zip(cache.weights, cache.kv, cache.block_mods[step], strict=True):
-            s1, c1, g1, s2, c2, g2, s3, c3, g3 = mods.unbind(0)
-            y = F.layer_norm(h, (d,), c1, s1, 1e-6)  # LN(h) * (1 + scale) + shift
-            qkv = _linear(y, w.qkv).view(b, n, 3, nh, hd).permute(2, 0, 3, 1, 4)
-            a = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2])  # (B, heads, H, hd)
-            h = torch.addcmul(h, g1, _linear(a.transpose(1, 2).reshape(b * n, d), w.proj))
-            y = F.layer_norm(h, (d,), c2, s2, 1e-6)
-            q = _linear(y, w.q).view(b, n, nh, hd).transpose(1, 2)
-            if capture is None:
-                a = F.scaled_dot_product_attention(q, k, v)
-            else:
-                att = torch.softmax((q @ k.transpose(-2, -1)) / math.sqrt(hd), dim=-1)
-                capture.append(att.detach())  # (B, heads, H, N)
-                a = att @ v
-            h = torch.addcmul(h, g2, _linear(a.transpose(1, 2).reshape(b * n, d), w.cross_proj))
-            y = F.layer_norm(h, (d,), c3, s3, 1e-6)
-            h = torch.addcmul(h, g3, _linear(F.gelu(_linear(y, w.fc1)), w.fc2))
+        """Velocity at Euler step ``step`` using ``cache`` from ``prepare`` (one call of
+        :func:`~mitas_data.model.dit_cache.velocity_step`); appends the cross-attention weights
+        of every block to ``capture`` when given."""
         weight, bias = cache.final_mods[step]
-        y = F.layer_norm(h, (d,), weight, bias, self.final.norm.eps)
-        return self.final.linear(y).view(b, n, -1)
+        v, attention = compiled_step()(
+            x,
+            cache.block_mods[step],
+            weight,
+            bias,
+            cache.keys,
+            cache.values,
+            cache.weights.weights,
+            cache.weights.biases,
+            self.x_embed.weight,
+            self.x_embed.bias,
+            self.pos,
+            self.final.linear.weight,
+            self.final.linear.bias,
+            self.heads,
+            self.final.norm.eps,
+            capture is not None,
+        )
+        if capture is not None:
+            capture.extend(attention)
+        return cast(Tensor, v)
 
     def _blocks(self) -> list[DiTBlock]:
         return [cast(DiTBlock, b) for b in self.blocks]

@@ -6,6 +6,7 @@ import torch
 
 from mitas_data.model import build_model, preset
 from mitas_data.model.dit import DiTBlock, DiTHead, modulate, timestep_embedding
+from mitas_data.model.dit_cache import compiled_step, velocity_step
 from mitas_data.model.flow import euler_times
 
 
@@ -107,3 +108,29 @@ def test_full_size_head_block_count() -> None:
     head = build_model(preset("mitas")).head
     assert len(head.blocks) == 10
     assert sum(p.numel() for p in head.parameters()) == 13_701_508
+
+
+def test_cached_step_is_compiled_and_equals_its_eager_source() -> None:
+    """The fast path runs the TorchScript-compiled step; compiled and eager Python agree, with
+    and without attention capture, on a batch of 2 (per-sample attention)."""
+    head = _head()
+    g = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        for p in head.parameters():
+            p.add_(torch.randn(p.shape, generator=g) * 0.1)
+        cond = torch.randn(2, 9, 32, generator=g)
+        x = torch.randn(2, 16, 4, generator=g)
+        cache = head.prepare(cond, euler_times(4))
+        step = compiled_step()
+        assert isinstance(step, torch.jit.ScriptFunction)
+        w, b = cache.final_mods[2]
+        args = (x, cache.block_mods[2], w, b, cache.keys, cache.values, cache.weights.weights)
+        rest = (cache.weights.biases, head.x_embed.weight, head.x_embed.bias, head.pos)
+        tail = (head.final.linear.weight, head.final.linear.bias, head.heads, head.final.norm.eps)
+        for capture in (False, True):
+            v1, a1 = step(*args, *rest, *tail, capture)
+            v2, a2 = velocity_step(*args, *rest, *tail, capture)
+            assert torch.equal(v1, v2)
+            assert len(a1) == len(a2) == (2 if capture else 0)
+            for u, v in zip(a1, a2, strict=True):
+                assert u.shape == (2, 4, 16, 9) and torch.equal(u, v)
