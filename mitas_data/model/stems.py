@@ -54,9 +54,11 @@ class Stem2d(nn.Module):
         # 3x3 keeps the grid ("same" padding); 4x5 without padding shrinks 15x20 -> 12x16.
         same = final_kernel == (3, 3)
         self.proj = nn.Conv2d(c3, dim, final_kernel, padding=1 if same else 0)
+        # channels-last weights and inputs run oneDNN's fast kernels (same result, another memory
+        # layout); with weights in the default layout oneDNN would copy them on every call
+        self.to(memory_format=torch.channels_last)
 
     def forward(self, x: Tensor) -> Tensor:
-        # channels-last runs oneDNN's fast kernels (same result, another memory layout)
         x = x.contiguous(memory_format=torch.channels_last)
         return self.proj(self.stages(x)).flatten(2).transpose(1, 2)
 
