@@ -3,8 +3,9 @@
 For each of the paper's nine variants it times ``policy.sample`` on one observation (encoder +
 K = 10 Euler steps of the DiT head) on the CPU with ``--threads`` torch threads (default 2), and on
 the GPU when one is present. Two paths run in the same process: the fast path (conditioning
-keys/values and the time modulations computed once per observation) and the plain reference path
-(everything recomputed at every step); their calls alternate, so both meet the same machine
+keys/values and the time modulations computed once per observation, each Euler step one
+TorchScript call on blocked weights: ``mitas_data/model/dit_cache.py``) and the plain reference
+path (everything recomputed at every step); their calls alternate, so both meet the same machine
 load. Co-trained variants are timed in their deployed form
 (no Evetac branch). The zero-initialised adaLN/output layers get random non-zero weights first, so
 the comparison of the two paths is not trivially 0 == 0; outputs must agree within 1e-5.
