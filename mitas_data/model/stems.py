@@ -56,7 +56,7 @@ class Stem2d(nn.Module):
         self.proj = nn.Conv2d(c3, dim, final_kernel, padding=1 if same else 0)
         # channels-last weights and inputs run oneDNN's fast kernels (same result, another memory
         # layout); with weights in the default layout oneDNN would copy them on every call
-        self.to(memory_format=torch.channels_last)
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # documented, not in the stubs
 
     def forward(self, x: Tensor) -> Tensor:
         x = x.contiguous(memory_format=torch.channels_last)
