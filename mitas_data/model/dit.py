@@ -269,8 +269,17 @@ class DiTHead(nn.Module):
         """Velocity at Euler step ``step`` using ``cache`` from ``prepare`` (one call of
         :func:`~mitas_data.model.dit_cache.velocity_step`); appends the cross-attention weights
         of every block to ``capture`` when given."""
+        v, attention = compiled_step()(*self.step_inputs(x, step, cache, capture is not None))
+        if capture is not None:
+            capture.extend(attention)
+        return cast(Tensor, v)
+
+    def step_inputs(
+        self, x: Tensor, step: int, cache: HeadCache, capture: bool
+    ) -> tuple[Tensor | list[Tensor] | int | float | bool, ...]:
+        """The arguments of :func:`~mitas_data.model.dit_cache.velocity_step` for ``step``."""
         weight, bias = cache.final_mods[step]
-        v, attention = compiled_step()(
+        return (
             x,
             cache.block_mods[step],
             weight,
@@ -286,11 +295,8 @@ class DiTHead(nn.Module):
             self.final.linear.bias,
             self.heads,
             self.final.norm.eps,
-            capture is not None,
+            capture,
         )
-        if capture is not None:
-            capture.extend(attention)
-        return cast(Tensor, v)
 
     def _blocks(self) -> list[DiTBlock]:
         return [cast(DiTBlock, b) for b in self.blocks]

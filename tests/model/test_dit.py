@@ -24,6 +24,17 @@ def _head() -> DiTHead:
     )
 
 
+def _perturbed(seed: int) -> tuple[DiTHead, torch.Generator]:
+    """A head with random non-zero weights everywhere (the zero-initialised layers too), and the
+    generator that drew them."""
+    head = _head()
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in head.parameters():
+            p.add_(torch.randn(p.shape, generator=g) * 0.1)
+    return head, g
+
+
 def test_adaln_zero_block_is_identity_at_init() -> None:
     head = _head()
     block = head.blocks[0]
@@ -58,11 +69,8 @@ def test_modulate_and_time_embedding() -> None:
 
 
 def test_cached_head_equals_reference_per_step() -> None:
-    head = _head()
-    g = torch.Generator().manual_seed(0)
+    head, g = _perturbed(0)
     with torch.no_grad():
-        for p in head.parameters():
-            p.add_(torch.randn(p.shape, generator=g) * 0.1)
         cond = torch.randn(2, 9, 32, generator=g)
         x = torch.randn(2, 16, 4, generator=g)
         times = euler_times(5)
@@ -76,11 +84,7 @@ def test_cached_head_follows_weight_changes() -> None:
     """The transposed weights kept between calls are rebuilt after an optimizer step and after
     ``load_state_dict``: the cached path keeps equal to the reference."""
     torch.manual_seed(0)
-    head = _head()
-    g = torch.Generator().manual_seed(1)
-    with torch.no_grad():
-        for p in head.parameters():
-            p.add_(torch.randn(p.shape, generator=g) * 0.1)
+    head, g = _perturbed(1)
     cond = torch.randn(1, 9, 32, generator=g)
     x = torch.randn(1, 16, 4, generator=g)
     times = euler_times(3)
@@ -96,10 +100,7 @@ def test_cached_head_follows_weight_changes() -> None:
     head(x, times[:1], cond).square().sum().backward()
     opt.step()
     assert agree()
-    other = _head()
-    with torch.no_grad():
-        for p in other.parameters():
-            p.add_(torch.randn(p.shape, generator=g) * 0.1)
+    other, _ = _perturbed(2)
     head.load_state_dict(other.state_dict())
     assert agree()
 
@@ -113,23 +114,16 @@ def test_full_size_head_block_count() -> None:
 def test_cached_step_is_compiled_and_equals_its_eager_source() -> None:
     """The fast path runs the TorchScript-compiled step; compiled and eager Python agree, with
     and without attention capture, on a batch of 2 (per-sample attention)."""
-    head = _head()
-    g = torch.Generator().manual_seed(3)
+    head, g = _perturbed(3)
     with torch.no_grad():
-        for p in head.parameters():
-            p.add_(torch.randn(p.shape, generator=g) * 0.1)
         cond = torch.randn(2, 9, 32, generator=g)
         x = torch.randn(2, 16, 4, generator=g)
         cache = head.prepare(cond, euler_times(4))
         step = compiled_step()
         assert isinstance(step, torch.jit.ScriptFunction)
-        w, b = cache.final_mods[2]
-        args = (x, cache.block_mods[2], w, b, cache.keys, cache.values, cache.weights.weights)
-        rest = (cache.weights.biases, head.x_embed.weight, head.x_embed.bias, head.pos)
-        tail = (head.final.linear.weight, head.final.linear.bias, head.heads, head.final.norm.eps)
         for capture in (False, True):
-            v1, a1 = step(*args, *rest, *tail, capture)
-            v2, a2 = velocity_step(*args, *rest, *tail, capture)
+            v1, a1 = step(*head.step_inputs(x, 2, cache, capture))
+            v2, a2 = velocity_step(*head.step_inputs(x, 2, cache, capture))  # type: ignore[arg-type]
             assert torch.equal(v1, v2)
             assert len(a1) == len(a2) == (2 if capture else 0)
             for u, v in zip(a1, a2, strict=True):
