@@ -10,14 +10,16 @@ the reference computation rearranged for batch-1 CPU latency:
 * rows: the action tokens of the whole batch as (B*H, D), AdaLN fused into LayerNorm's affine;
 * blocked weights: every linear layer's output columns split into head_dim-wide blocks, each
   block's (in, head_dim) matrix contiguous (:func:`blocked`). A batched matmul streams such
-  blocks faster than one GEMM reads an (in, out) matrix at 16 rows, and its output comes out
-  already split per attention head;
+  blocks faster than one GEMM reads an (in, out) matrix at 16 rows (a 256 -> 1024 layer on the
+  2-core development CPU: 73 us against 136 us for ``addmm``), and its output comes out already
+  split per attention head;
 * the residual stream updated in place through a (B*H, heads, head_dim) view;
 * cross-attention as two batched matmuls and a softmax on pre-transposed, pre-scaled keys (the
   weights are at hand for attention capture at no extra cost).
 
 :func:`velocity_step` is plain Python that TorchScript compiles (:func:`compiled_step`), which
-removes the interpreter's per-operation overhead: ~50 tensor operations per block and Euler step.
+removes the interpreter's per-operation overhead: ~50 tensor operations per block and Euler step,
+about 10 ms of the paper head's 10 steps on that CPU.
 Where TorchScript is unavailable the same function runs eagerly.
 """
 
@@ -34,20 +36,18 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-#: Linear layers of a DiT block in the order ``velocity_step`` reads them.
-BLOCK_LINEARS = ("qkv", "proj", "q", "cross_proj", "fc1", "fc2")
-
 
 @dataclass(frozen=True)
 class InferenceWeights:
     """The head's weights laid out for :func:`velocity_step` (kept between calls).
 
-    ``weights``/``biases``: per block the six linear layers of ``BLOCK_LINEARS`` in
-    :func:`blocked` form. ``ada``: every block's AdaLN projection stacked for one ``addmm``:
-    (weight (d_t, blocks*9D), bias (blocks*9D,)). ``ctx``: every block's context LayerNorm affine
-    and key/value projection folded into one projection of the normalised context: (weight
-    (2*blocks*D, D), bias (2*blocks*D, 1)), rows ordered keys of every block, then values of
-    every block, keys pre-scaled by 1/sqrt(head_dim).
+    ``weights``/``biases``: per block its six linear layers in :func:`blocked` form, in the order
+    self-attention qkv and output, cross-attention query and output, MLP fc1 and fc2.
+    ``ada``: every block's AdaLN projection stacked for one ``addmm``: (weight (d_t, blocks*9D),
+    bias (blocks*9D,)). ``ctx``: every block's context LayerNorm affine and key/value projection
+    folded into one projection of the normalised context: (weight (2*blocks*D, D), bias
+    (2*blocks*D, 1)), rows ordered keys of every block, then values of every block, keys
+    pre-scaled by 1/sqrt(head_dim).
     """
 
     weights: list[Tensor]
