@@ -12,7 +12,7 @@ Sizes for the paper's head (D = 256, L = 10, d_t = 128, time MLP hidden 512, H =
 
 The head offers two ways to evaluate the velocity: ``forward`` (plain reference: everything from
 scratch) and ``prepare`` + ``forward_cached`` (keys/values of C and the time modulations computed
-once and reused across Euler steps).
+once and reused across Euler steps; each step one compiled call, see ``dit_cache``).
 """
 
 from __future__ import annotations
@@ -271,7 +271,7 @@ class DiTHead(nn.Module):
         of every block to ``capture`` when given."""
         v, attention = compiled_step()(*self.step_inputs(x, step, cache, capture is not None))
         if capture is not None:
-            capture.extend(attention)
+            capture.extend(a.detach() for a in attention)
         return cast(Tensor, v)
 
     def step_inputs(
