@@ -37,6 +37,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mitas_data.model import MitasPolicy, build_model, preset
+from mitas_data.model.flow import euler_times
 
 VARIANTS = [
     ("vit-cnn", "V", False),
@@ -97,6 +98,34 @@ def _times(
 def _pct(xs: list[float], q: float) -> float:
     i = min(len(xs) - 1, max(0, round(q * (len(xs) - 1))))
     return xs[i]
+
+
+def split(device: torch.device, runs: int, warmup: int, steps: int) -> dict[str, float]:
+    """p50 ms of the fast path's parts for MiTaS V+G+E, each timed on its own, back to back:
+    ``encoder`` (sensor tokens), ``prepare`` (keys/values and time modulations) and ``steps``
+    (the K Euler steps of the head)."""
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    policy = _policy("mitas", "V+G+E", False, device)
+    obs = _obs(device)
+    noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(2)).to(device)
+    times = euler_times(steps, device=device)
+    with torch.no_grad():
+        cond = policy.encode(obs)
+        cache = policy.head.prepare(cond, times)
+
+        def run_steps() -> object:
+            x = noise
+            for k in range(steps):
+                x = x + policy.head.forward_cached(x, k, cache) / steps
+            return x
+
+        parts = {
+            "encoder": lambda: policy.encode(obs),
+            "prepare": lambda: policy.head.prepare(cond, times),
+            "steps": run_steps,
+        }
+        timed = [_times([fn], runs, warmup, sync)[0][0] for fn in parts.values()]
+    return {name: round(_pct(ts, 0.5), 2) for name, ts in zip(parts, timed, strict=True)}
 
 
 def bench(
@@ -188,6 +217,7 @@ def main() -> int:
         rows += bench(
             dev, args.runs, args.warmup, args.steps, args.only, None if args.json else _print_row
         )
+    parts = split(torch.device("cpu"), args.runs, args.warmup, args.steps)
     load1 = os.getloadavg()[0]
     target = next(
         r
@@ -205,12 +235,17 @@ def main() -> int:
                     "loadavg_before": load0,
                     "loadavg_after": load1,
                     "rows": rows,
+                    "mitas_vge_cpu_split_p50_ms": parts,
                     "speedup_vs_naive": target["speedup"],
                 },
                 indent=1,
             )
         )
         return 0
+    print(
+        "mitas V+G+E fast path, parts timed back to back (p50 ms): "
+        + ", ".join(f"{k} {v:.1f}" for k, v in parts.items())
+    )
     print(f"load average after: {load1:.2f}")
     print(f"mitas_vge_cpu_p50_ms: {target['p50_ms']}")
     print(f"max_abs_diff: {max(float(r['max_abs_diff']) for r in rows):.2e}")  # type: ignore[arg-type]
