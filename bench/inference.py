@@ -14,7 +14,8 @@ Figures: p50 / p95 wall-clock milliseconds over ``--runs`` timed calls after ``-
 the fast path's p50 process CPU time (all threads; with ``--threads 1`` it is close to the latency
 of an idle machine even when other jobs share the CPU), the reference path's p50 and p95, the
 speed-up ratio ref p50 / fast p50, the max |fast - ref|, and the 1-minute load average before
-and after (other jobs on a shared machine slow every wall-clock figure).
+and after, and the CPU's float32 matmul rate before and after (other jobs on a shared machine
+slow every wall-clock figure; the matmul rate shows when they did).
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/inference.py [--runs N] [--threads T] [--json]``
 (``--only "vit V"`` times MiTaS V+G+E and that one variant).
@@ -98,6 +99,17 @@ def _times(
 def _pct(xs: list[float], q: float) -> float:
     i = min(len(xs) - 1, max(0, round(q * (len(xs) - 1))))
     return xs[i]
+
+
+def sgemm_gflops(n: int = 2048, reps: int = 5) -> float:
+    """This CPU's float32 matmul rate now (GFLOPS, n x n x n, the configured threads): on a shared
+    machine it tells a slow period from a slow change."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    return 2 * n**3 * reps / (time.perf_counter() - t0) / 1e9
 
 
 def split(device: torch.device, runs: int, warmup: int, steps: int) -> dict[str, float]:
@@ -198,13 +210,14 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     load0 = os.getloadavg()[0]
+    gflops0 = sgemm_gflops()
     devices = [torch.device("cpu")]
     if torch.cuda.is_available():
         devices.append(torch.device("cuda"))
     if not args.json:
         print(
             f"batch 1, K = {args.steps}, torch threads {args.threads} of {os.cpu_count()} CPUs, "
-            f"{args.runs} runs; load average {load0:.2f} before"
+            f"{args.runs} runs; load average {load0:.2f} before; sgemm {gflops0:.0f} GFLOPS"
         )
         hdr = (
             f"{'dev':<4} {'model':<9} {'sensors':<6} {'co':<3} {'p50 ms':>8} {'p95 ms':>8} "
@@ -219,6 +232,7 @@ def main() -> int:
         )
     parts = split(torch.device("cpu"), args.runs, args.warmup, args.steps)
     load1 = os.getloadavg()[0]
+    gflops1 = sgemm_gflops()
     target = next(
         r
         for r in rows
@@ -234,6 +248,8 @@ def main() -> int:
                     "runs": args.runs,
                     "loadavg_before": load0,
                     "loadavg_after": load1,
+                    "sgemm_gflops_before": round(gflops0, 1),
+                    "sgemm_gflops_after": round(gflops1, 1),
                     "rows": rows,
                     "mitas_vge_cpu_split_p50_ms": parts,
                     "speedup_vs_naive": target["speedup"],
@@ -246,7 +262,7 @@ def main() -> int:
         "mitas V+G+E fast path, parts timed back to back (p50 ms): "
         + ", ".join(f"{k} {v:.1f}" for k, v in parts.items())
     )
-    print(f"load average after: {load1:.2f}")
+    print(f"load average after: {load1:.2f}; sgemm {gflops1:.0f} GFLOPS")
     print(f"mitas_vge_cpu_p50_ms: {target['p50_ms']}")
     print(f"max_abs_diff: {max(float(r['max_abs_diff']) for r in rows):.2e}")  # type: ignore[arg-type]
     print(f"speedup_vs_naive: {target['speedup']}")
