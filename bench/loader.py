@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mitas_data.dataset import WindowDataset, to_model_inputs
+from mitas_data.data.dataset import WindowDataset, to_model_inputs
 from mitas_data.episode import EVENT_DTYPE, EpisodeInfo, EpisodeWriter, SensorInfo
 
 T0 = 1_700_000_000 * 10**9

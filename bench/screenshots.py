@@ -52,10 +52,12 @@ def ensure_packages() -> None:
 
 def make_artefacts(work: Path, run: Path | None) -> tuple[Path, Path, Path]:
     """A recording of two sim episodes, and an attention report (its .rrd and .html)."""
-    from mitas_data.attention import AttentionConfig, attention_report
+    from mitas_data.evaluation.attention import AttentionConfig
     from mitas_data.sim import record_sim
-    from mitas_data.train import TrainConfig, train
+    from mitas_data.training.config import TrainConfig
+    from mitas_data.training.loop import train
     from mitas_data.viz import visualize
+    from mitas_data.viz.report import attention_report
 
     os.environ.setdefault("MITAS_CACHE_DIR", str(work / "cache"))
     ep, ep2 = record_sim(work / "data", episodes=2, seed=0)

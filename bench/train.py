@@ -3,12 +3,12 @@
 Records a few simulated ``key_insertion`` episodes, builds the window cache once, then measures
 on this machine, in the same run:
 
-* **train**: optimiser steps exactly as :func:`mitas_data.train.train` takes them (the paper's
-  optimiser groups, :func:`~mitas_data.train.policy_loss` with its per-sample flow noise,
-  gradient clipping 1.0, Adam step) for ``preset="tiny"`` and ``preset="paper"``, on CPU and on
-  CUDA when present; samples/s = batch / median step time (first step excluded);
-* **loader**: windows/s that :class:`~mitas_data.dataset.WindowDataset` delivers from the warm
-  cache, with 0 and 2 DataLoader workers, for the path ``train()`` uses (per-item
+* **train**: optimiser steps exactly as :func:`mitas_data.training.loop.train` takes them (the
+  paper's optimiser groups, :func:`~mitas_data.training.objective.policy_loss` with its per-sample
+  flow noise, gradient clipping 1.0, Adam step) for ``preset="tiny"`` and ``preset="paper"``, on CPU
+  and on CUDA when present; samples/s = batch / median step time (first step excluded);
+* **loader**: windows/s that :class:`~mitas_data.data.dataset.WindowDataset` delivers from the
+  warm cache, with 0 and 2 DataLoader workers, for the path ``train()`` uses (per-item
   ``__getitem__`` + ``default_collate`` under a ``StepBatchSampler``) and for ``ds.loader()``
   (whole batches filled in shared memory).
 
@@ -39,15 +39,12 @@ def train_rate(
     """Samples/s of ``steps`` optimiser steps (after one warm-up step) of ``preset`` V+G+E."""
     from torch import nn
 
+    from mitas_data.data.dataset import to_model_batch
     from mitas_data.model import build_model
-    from mitas_data.train import (
-        Dist,
-        TrainConfig,
-        make_optimizer,
-        policy_loss,
-        set_lr,
-        to_model_batch,
-    )
+    from mitas_data.training.config import TrainConfig
+    from mitas_data.training.distributed import Dist
+    from mitas_data.training.loop import make_optimizer, set_lr
+    from mitas_data.training.objective import policy_loss
 
     cfg = TrainConfig(preset=preset, sensors="V+G+E", batch_size=batch, steps=steps + 1, seed=seed)
     torch.manual_seed(seed)
@@ -87,7 +84,7 @@ def train_rate(
 
 def loader_rate(ds: Any, *, batch: int, workers: int, batches: int, path: str) -> dict[str, Any]:
     """Windows/s over ``batches`` shuffled batches (worker start-up included)."""
-    from mitas_data.sampling import StepBatchSampler
+    from mitas_data.training.sampling import StepBatchSampler
 
     if path == "train()":
         sampler = StepBatchSampler(n=len(ds), batch_size=batch, seed=0, start=0, steps=batches)
@@ -118,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from mitas_data.dataset import WindowDataset
+    from mitas_data.data.dataset import WindowDataset
     from mitas_data.sim import record_sim
 
     rows: list[dict[str, Any]] = []

@@ -9,7 +9,7 @@ Steps, all on the simulated ``key_insertion`` task and deterministic for ``--see
 1. record ``--train-episodes`` expert episodes for training and ``--heldout`` more (another
    dataset seed) for the offline evaluation;
 2. train the tiny preset once per sensor set, same seed, same steps, same options
-   (:data:`mitas_data.pipeline.DEMO_TRAIN_OPTIONS`, i.e. the ``examples/train_tiny.toml`` recipe);
+   (:data:`mitas_cli.pipeline.DEMO_TRAIN_OPTIONS`, i.e. the ``examples/train_tiny.toml`` recipe);
 3. held-out action MSE (normalised [-1, 1] and physical units) of each against predicting the
    training statistics' mean action and against the vision-only model;
 4. ``--rollouts`` closed-loop rollouts per model on the same reset seeds (paired), success with a
@@ -43,10 +43,11 @@ def _log(msg: str) -> None:
 
 def mean_action_mse(run: Path, data: list[Path]) -> dict[str, dict[str, float]]:
     """MSE of always predicting the run's training-statistics mean action, over the masked chunk
-    steps that :func:`mitas_data.evaluate.evaluate_offline` scores (normalised and m², rad²)."""
-    from mitas_data.dataset import WindowDataset
+    steps that :func:`mitas_data.evaluation.offline.evaluate_offline` scores (normalised and m²,
+    rad²)."""
+    from mitas_data.data.dataset import WindowDataset
+    from mitas_data.evaluation.runs import load_run
     from mitas_data.functional import minmax_normalize, minmax_unnormalize
-    from mitas_data.runs import load_run
 
     loaded = load_run(run)
     ds = WindowDataset(data, sensors="V", config=loaded.window, stats=loaded.stats)
@@ -79,9 +80,8 @@ def zero_noise_mse(
     per held-out episode, for paired comparisons."""
     import torch
 
-    from mitas_data.dataset import WindowDataset
-    from mitas_data.runs import load_run
-    from mitas_data.train import to_model_batch
+    from mitas_data.data.dataset import WindowDataset, to_model_batch
+    from mitas_data.evaluation.runs import load_run
 
     loaded = load_run(run)
     ds = WindowDataset(data, sensors=loaded.sensors, config=loaded.window, stats=loaded.stats)
@@ -319,7 +319,7 @@ def rollout_summary(rollouts: list[dict[str, Any]]) -> dict[str, float]:
 
 def _trained(run: Path, cfg: Any) -> bool:
     """Whether ``run`` holds a finished run of exactly ``cfg``."""
-    from mitas_data.checkpoint import latest_checkpoint
+    from mitas_data.training.checkpoint import latest_checkpoint
 
     cfg_path = run / "config.json"
     if not cfg_path.exists() or json.loads(cfg_path.read_text()) != cfg.to_dict():
@@ -397,11 +397,12 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from mitas_data.evaluate import evaluate_offline
-    from mitas_data.pipeline import DEMO_TRAIN_OPTIONS
-    from mitas_data.rollout import evaluate_sim
-    from mitas_data.runs import load_run
-    from mitas_data.train import TrainConfig, train
+    from mitas_cli.pipeline import DEMO_TRAIN_OPTIONS
+    from mitas_data.evaluation.closed_loop import evaluate_sim
+    from mitas_data.evaluation.offline import evaluate_offline
+    from mitas_data.evaluation.runs import load_run
+    from mitas_data.training.config import TrainConfig
+    from mitas_data.training.loop import train
 
     out, work = args.out, args.work
     out.mkdir(parents=True, exist_ok=True)

@@ -18,8 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mitas_data.functional.activation import frame_activation
 from mitas_data.sim import TASKS, make_env
-from mitas_data.sim.evetac import activation
 
 
 def _label(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.4) -> None:
@@ -122,7 +122,7 @@ def activation_curves() -> list[tuple[str, np.ndarray, np.ndarray]]:
             if r.done:
                 break
         secs = (np.array(ts) - ts[0]) / 1e9
-        out.append((task, secs, activation(np.stack(frames))))
+        out.append((task, secs, frame_activation(np.stack(frames))))
     return out
 
 

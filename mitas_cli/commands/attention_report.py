@@ -25,8 +25,8 @@ def attention_report(
     """Replay the policy over every control step of the episode and write the cross-attention
     from the executed action token to each modality (vision, GelSight, Evetac) as .rrd, .png,
     .csv and .html, with contact phases from the Evetac activation."""
-    from mitas_data.attention import AttentionConfig
-    from mitas_data.attention import attention_report as make_report
+    from mitas_data.evaluation.attention import AttentionConfig
+    from mitas_data.viz.report import attention_report as make_report
 
     cfg = AttentionConfig(
         flow_steps=flow_steps, capture=capture, batch_size=batch_size, seed=seed, device=device

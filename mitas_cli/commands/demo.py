@@ -9,7 +9,7 @@ import typer
 from rich.progress import TaskID
 from rich.table import Table
 
-from mitas_data.pipeline import run_demo
+from mitas_cli.pipeline import run_demo
 
 from .._console import console, err_console, progress_bar
 
@@ -35,8 +35,8 @@ def demo(
     Record sim episodes for each task, validate and summarise them, train a tiny policy, and
     evaluate it offline on held-out episodes and closed loop in the simulated rig.
     """
-    from mitas_data.pipeline import DEMO_TRAIN_OPTIONS
-    from mitas_data.train import TrainConfig
+    from mitas_cli.pipeline import DEMO_TRAIN_OPTIONS
+    from mitas_data.training.config import TrainConfig
 
     options = TrainConfig.from_toml(config).to_dict() if config else dict(DEMO_TRAIN_OPTIONS)
     options.pop("steps", None)

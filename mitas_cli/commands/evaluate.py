@@ -57,7 +57,7 @@ def evaluate(
     if sim == bool(data):
         raise UsageError("give exactly one of --data PATH..., --sim and --rig FILE.toml")
     if data:
-        from mitas_data.evaluate import DIMS, evaluate_offline
+        from mitas_data.evaluation.offline import DIMS, evaluate_offline
 
         target = out or run / "eval_offline.json"
         with progress_bar() as bar:
@@ -91,7 +91,7 @@ def evaluate(
         console.print(table)
         console.print(f"metrics: {target}", highlight=False)
         return
-    from mitas_data.rollout import evaluate_sim
+    from mitas_data.evaluation.closed_loop import evaluate_sim
 
     target_dir = out or run / f"eval_sim_{task}"
     with progress_bar() as bar:
@@ -131,8 +131,8 @@ def _eval_rig(
     import contextlib
     import sys
 
+    from mitas_data.evaluation.rig import evaluate_rig
     from mitas_data.rig import load_rig_config
-    from mitas_data.rig.policy import evaluate_rig
     from mitas_data.rig.teleop import KeyInput
 
     from .record import render_episode

@@ -39,8 +39,8 @@ def train(
     if threads is not None:
         torch.set_num_threads(threads)
 
-    from mitas_data.train import TrainConfig
-    from mitas_data.train import train as run_training
+    from mitas_data.training.config import TrainConfig
+    from mitas_data.training.loop import train as run_training
 
     given: dict[str, Any] = {
         k: v

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from mitas_data.windows import WindowConfig
+from mitas_data.data.windows import WindowConfig
 
 from .._console import console
 
@@ -44,7 +44,7 @@ def windows(
 ) -> None:
     """Cut 0.06 s training windows from episodes (building the cache on first use) and print
     the window count, per-key shapes, normalisation statistics and the parameters used."""
-    from mitas_data.dataset import WindowDataset  # torch is imported only when needed
+    from mitas_data.data.dataset import WindowDataset  # torch is imported only when needed
 
     config = WindowConfig(
         window_ns=round(window_ms * 1e6),

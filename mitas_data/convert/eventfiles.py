@@ -272,7 +272,7 @@ def _frames(
     """Integrated frames ending at ``frame_end, +5 ms, ... <= done`` (stamped at their end)."""
     if frame_end > done:
         return [], pending, frame_end
-    from mitas_data.sim.evetac import integrate_frames  # numpy only; the sim package is heavy
+    from mitas_data.functional.events import integrate_frames
 
     ends = np.arange(frame_end, done + 1, FRAME_NS, dtype=np.int64)
     edges = np.r_[ends[0] - FRAME_NS, ends]

@@ -249,7 +249,7 @@ def _rgb(img: NDArray[np.uint8]) -> NDArray[np.uint8]:
 
 def _event_images(ep: EpisodeReader, grid: NDArray[np.int64]) -> Iterator[NDArray[np.uint8]]:
     """Integrated event images of the raw events in ``[t − 5 ms, t)`` for each grid time."""
-    from mitas_data.sim.evetac import integrate_frames  # numpy only; the sim package is heavy
+    from mitas_data.functional.events import integrate_frames
 
     sensor = ep.sensors["evetac"]
     for s in range(0, len(grid), 64):

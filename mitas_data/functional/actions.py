@@ -79,3 +79,22 @@ def minmax_unnormalize(a: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> NDArray[np
     if x.shape[-1:] != lo_.shape:
         raise DataError(f"actions of shape {x.shape} do not match statistics of shape {lo_.shape}")
     return ((x + 1.0) * 0.5 * r + lo_).astype(np.float32)
+
+
+#: The paper's per-step limits on commanded deltas: translation per axis, m; yaw, rad.
+MAX_STEP_M = 0.075
+MAX_STEP_RAD = 0.15
+
+
+def clip_delta(
+    delta: ArrayLike, *, max_m: float = MAX_STEP_M, max_rad: float = MAX_STEP_RAD
+) -> tuple[NDArray[np.float64], bool]:
+    """Clip (dx, dy, dz) per axis to ±``max_m`` and dyaw to ±``max_rad``; non-finite values
+    become 0. Returns (clipped (4,) float64, whether anything changed)."""
+    d = np.asarray(delta, np.float64).reshape(-1)
+    if d.shape != (4,):
+        raise DataError(f"an action has 4 numbers (dx, dy, dz, dyaw), got {d.shape[0]}")
+    out = np.where(np.isfinite(d), d, 0.0)
+    lim = np.array([max_m, max_m, max_m, max_rad])
+    out = np.clip(out, -lim, lim)
+    return out, bool(np.any(out != d))

@@ -188,6 +188,27 @@ def stack_events(
 # --- helpers ------------------------------------------------------------------------------------
 
 
+def integrate_frames(
+    events: np.ndarray, edges: np.ndarray, width: int, height: int, *, step: int, neutral: int
+) -> np.ndarray:
+    """Evetac-style event images: per window ``[edges[i], edges[i+1])``, ``neutral +- step`` per
+    ON/OFF event, wrapping modulo 256 like the Evetac software's uint8 image. (n, H, W) uint8."""
+    n_win = len(edges) - 1
+    p = width * height
+    if n_win <= 0:
+        return np.empty((0, height, width), np.uint8)
+    win = np.searchsorted(edges, events["t"], side="right") - 1
+    keep = (win >= 0) & (win < n_win)
+    ev, win = events[keep], win[keep]
+    frames = np.full(n_win * p, neutral, np.uint8)
+    if len(ev):
+        idx = win * p + ev["y"].astype(np.int64) * width + ev["x"].astype(np.int64)
+        net = np.zeros(n_win * p, np.int64)
+        np.add.at(net, idx, np.where(ev["p"] > 0, 1, -1))
+        frames[idx] = ((neutral + step * net[idx]) % 256).astype(np.uint8)
+    return frames.reshape(n_win, height, width)
+
+
 def _scale_coord(
     v: NDArray[np.uint16], n_out: int, n_in: int, factor: int, out: NDArray[np.uint32]
 ) -> None:

@@ -104,3 +104,25 @@ def event_frames_to_signed(frames: NDArray[np.uint8]) -> NDArray[np.float32]:
     out *= np.float32(1.0 / 255.0)
     np.clip(out, -0.5, 0.5, out=out)
     return out
+
+
+def crop_resize(image: np.ndarray, *, crop: float, out_wh: tuple[int, int] | None) -> np.ndarray:
+    """Cut ``crop`` (fraction, 0 ≤ crop < 0.5) off every border, then resize to ``out_wh``
+    (width, height; area interpolation). The GelSight Mini's vendor code uses crop 0.15 on its
+    3280×2464 frame and resizes to 320×240."""
+    if not 0.0 <= crop < 0.5:
+        raise DataError(f"crop fraction {crop} is not in [0, 0.5)")
+    h, w = image.shape[:2]
+    dy, dx = round(h * crop), round(w * crop)
+    cut = image[dy : h - dy, dx : w - dx]
+    if out_wh is None or (cut.shape[1], cut.shape[0]) == tuple(out_wh):
+        return np.ascontiguousarray(cut)
+    return cv2.resize(cut, tuple(out_wh), interpolation=cv2.INTER_AREA)
+
+
+def frames_skipped(gap_ns: int, period_ns: int) -> int:
+    """Frames a camera skipped between two received frames ``gap_ns`` apart (nominal period
+    ``period_ns``): 0 for gaps under 1.5 periods, else round(gap / period) - 1."""
+    if period_ns <= 0 or gap_ns < 1.5 * period_ns:
+        return 0
+    return round(gap_ns / period_ns) - 1

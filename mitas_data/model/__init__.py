@@ -12,11 +12,8 @@ from __future__ import annotations
 
 from mitas_data.model.config import (
     MODEL_KINDS,
-    SENSOR_ORDER,
     ModelConfig,
-    parse_sensors,
     preset,
-    sensors_label,
 )
 from mitas_data.model.policy import AttentionCapture, MitasPolicy
 
@@ -28,12 +25,9 @@ def build_model(config: ModelConfig) -> MitasPolicy:
 
 __all__ = [
     "MODEL_KINDS",
-    "SENSOR_ORDER",
     "AttentionCapture",
     "MitasPolicy",
     "ModelConfig",
     "build_model",
-    "parse_sensors",
     "preset",
-    "sensors_label",
 ]

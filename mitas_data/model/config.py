@@ -8,7 +8,8 @@ perception and total counts are within 0.3 % of the paper's table while keeping 
 the paper describes (three stride-2 stages + a final grid conv; 8 unimodal + 4 bottleneck-fusion
 layers for Sparsh-X).
 
-Sensors are named by their batch keys: ``wrist`` (V), ``gelsight`` (G), ``evetac`` (E).
+Sensors are named by their batch keys (:mod:`mitas_data.sensors`: ``wrist`` (V), ``gelsight``
+(G), ``evetac`` (E)); the input shapes are :data:`mitas_data.sensors.INPUT_SHAPES`.
 """
 
 from __future__ import annotations
@@ -18,50 +19,13 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, Final, Literal
 
 from mitas_data.errors import ConfigError
+from mitas_data.sensors import SENSORS, parse_sensors, sensors_label
 
 ModelKind = Literal["mitas", "sparsh-x", "vit", "vit-cnn"]
 MODEL_KINDS: Final = ("mitas", "sparsh-x", "vit", "vit-cnn")
 
-#: Canonical sensor order (tokens are always concatenated in this order).
-SENSOR_ORDER: Final = ("wrist", "gelsight", "evetac")
-SENSOR_LETTERS: Final = {"V": "wrist", "G": "gelsight", "E": "evetac"}
-#: Input shape per sensor, channels first, as produced by windowing (float32).
-INPUT_SHAPES: Final = {
-    "wrist": (6, 128, 128),  # 2 RGB frames stacked on channels, [0, 1]
-    "gelsight": (6, 120, 160),  # 2 RGB frames stacked on channels, [0, 1]
-    "evetac": (1, 16, 120, 160),  # 16 event frames, [-0.5, 0.5], 0 = no event
-}
 #: Token grid (rows, cols) per sensor.
 TOKEN_GRIDS: Final = {"wrist": (16, 16), "gelsight": (12, 16), "evetac": (12, 16)}
-
-
-def parse_sensors(spec: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
-    """``"V+G+E"`` / ``("wrist", "evetac")`` -> sensor keys in canonical order."""
-    if isinstance(spec, str):
-        parts = [p.strip() for p in spec.replace(",", "+").split("+") if p.strip()]
-    else:
-        parts = list(spec)
-    keys: list[str] = []
-    for p in parts:
-        key = SENSOR_LETTERS.get(p.upper(), p) if len(p) == 1 else p
-        if key not in SENSOR_ORDER:
-            raise ConfigError(
-                f"unknown sensor {p!r}",
-                field="sensors",
-                hint="use V, G, E or wrist/gelsight/evetac",
-            )
-        if key in keys:
-            raise ConfigError(f"sensor {p!r} listed twice", field="sensors")
-        keys.append(key)
-    if not keys:
-        raise ConfigError("no sensor given", field="sensors")
-    return tuple(k for k in SENSOR_ORDER if k in keys)
-
-
-def sensors_label(sensors: tuple[str, ...]) -> str:
-    """``("wrist", "gelsight")`` -> ``"V+G"``."""
-    inv = {v: k for k, v in SENSOR_LETTERS.items()}
-    return "+".join(inv[s] for s in sensors)
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,7 +121,7 @@ class ModelConfig:
     def model_sensors(self) -> tuple[str, ...]:
         """Sensors the model holds branches for (deployed sensors + Evetac when co-training)."""
         if self.cotrain:
-            return tuple(s for s in SENSOR_ORDER if s in (*self.sensors, "evetac"))
+            return tuple(s for s in SENSORS if s in (*self.sensors, "evetac"))
         return self.sensors
 
     @property

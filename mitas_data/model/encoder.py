@@ -15,9 +15,10 @@ import torch
 from torch import Tensor, nn
 
 from mitas_data.errors import DataError
-from mitas_data.model.config import INPUT_SHAPES, TOKEN_GRIDS, ModelConfig
+from mitas_data.model.config import TOKEN_GRIDS, ModelConfig
 from mitas_data.model.fusion import Encoder, SensorEmbedding, init_linear
 from mitas_data.model.stems import Stem2d, Stem3d
+from mitas_data.sensors import INPUT_SHAPES
 
 
 def check_obs(obs: Mapping[str, Tensor], sensors: tuple[str, ...]) -> int:

@@ -5,10 +5,11 @@ Batch interface (from windowing): float32 tensors ``wrist`` (B, 6, 128, 128) in 
 ``action`` (B, 16, 4) in [-1, 1], ``action_mask`` (B, 16) bool, True = real step. Only the keys of
 the sensors in use are read.
 
-Co-training (``config.cotrain``, paper Sec. "Multi-Tactile Co-Training"): in ``loss`` a random
-half (``B // 2`` samples, drawn with the given generator) of each batch is encoded *without*
-Evetac, i.e. through exactly the deployed V+G path (no Evetac stem, no Evetac tokens); the other
-half with all sensors. Predictions of both halves are put back in batch order and one masked MSE
+Co-training (``config.cotrain``, paper Sec. "Multi-Tactile Co-Training"): in ``loss`` half of
+each batch (:func:`cotrain_split`: ``B // 2`` samples, one more with probability ½ when ``B`` is
+odd, so a batch of 1 sees Evetac half of the time) is encoded *without* Evetac, i.e. through
+exactly the deployed V+G path (no Evetac stem, no Evetac tokens); the other half with all
+sensors. Predictions of both halves are put back in batch order and one masked MSE
 is taken over the whole batch. ``deployed()`` returns the V+G policy without the Evetac branch;
 it computes exactly what the co-trained model computes when run without Evetac.
 """
@@ -49,6 +50,17 @@ class AttentionCapture:
         names = list(dict.fromkeys(self.modality))
         idx = torch.tensor([names.index(m) for m in self.modality], device=self.weights.device)
         return {n: self.weights[..., idx == i].sum(-1) for i, n in enumerate(names)}
+
+
+def cotrain_split(batch_size: int, *, generator: torch.Generator | None = None) -> Tensor:
+    """Which samples of a co-training batch go without Evetac: bool (batch_size,), True for
+    ``batch_size // 2`` random positions, plus one more with probability ½ when ``batch_size``
+    is odd. Drawn on the CPU from ``generator``."""
+    order = torch.randperm(batch_size, generator=generator)
+    extra = int(batch_size % 2 == 1 and bool(torch.rand(1, generator=generator) < 0.5))
+    drop = torch.zeros(batch_size, dtype=torch.bool)
+    drop[order[: batch_size // 2 + extra]] = True
+    return drop
 
 
 class MitasPolicy(nn.Module):
@@ -113,13 +125,16 @@ class MitasPolicy(nn.Module):
         sensors: tuple[str, ...] | None = None,
         noise: Tensor | None = None,
         t: Tensor | None = None,
+        drop_evetac: Tensor | None = None,
     ) -> Tensor:
         """Masked flow-matching loss of one batch (scalar).
 
         ``sensors`` forces one sensor subset for every sample; otherwise a co-trained model drops
-        Evetac for half the batch and other models use their deployed sensors. ``noise`` (B, H,
-        d_a) and ``t`` (B,) replace the draws from ``generator`` (the trainer passes per-sample
-        draws so that a batch split across processes sees the same noise as a whole one).
+        Evetac for half the batch (``drop_evetac``, bool (B,), True = without Evetac; default
+        :func:`cotrain_split` from ``generator``) and other models use their deployed sensors.
+        ``noise`` (B, H, d_a) and ``t`` (B,) replace the draws from ``generator``. The trainer
+        passes per-sample draws and its global batch's split, so that a batch split across
+        processes sees the same draws as a whole one.
         """
         x1 = batch.get("action")
         if x1 is None:
@@ -145,11 +160,16 @@ class MitasPolicy(nn.Module):
             raise DataError(f"noise {tuple(x0.shape)} / t {tuple(t.shape)} do not fit the batch")
         t = t.to(dev, x1.dtype)
         xt, u = flow_pair(x1, x0, t)
-        if sensors is None and cfg.cotrain and b >= 2:
-            order = torch.randperm(b, generator=generator, device="cpu").to(dev)
-            groups = [(order[: b // 2], cfg.sensors), (order[b // 2 :], self.encoder.sensors)]
+        if sensors is None and cfg.cotrain:
+            drop = cotrain_split(b, generator=generator) if drop_evetac is None else drop_evetac
+            if tuple(drop.shape) != (b,):
+                raise DataError(f"drop_evetac {tuple(drop.shape)} does not fit the batch ({b},)")
+            drop = drop.to(device="cpu", dtype=torch.bool)
             pred = torch.empty_like(x1)
-            for idx, group_sensors in groups:
+            for rows, group_sensors in ((drop, cfg.sensors), (~drop, self.encoder.sensors)):
+                idx = rows.nonzero().squeeze(1).to(dev)
+                if idx.numel() == 0:
+                    continue
                 obs = {k: v[idx] for k, v in batch.items() if k in group_sensors}
                 pred[idx] = self.head(xt[idx], t[idx], self.encode(obs, group_sensors))
         else:

@@ -34,11 +34,12 @@ from typing import Any
 
 import numpy as np
 
+from mitas_data.functional.actions import MAX_STEP_M, MAX_STEP_RAD, clip_delta
+
 from ..episode import EpisodeInfo, EpisodeWriter, SensorInfo, partial_path
 from ..errors import EpisodeWriteError, MitasError, UsageError
 from .base import HostClock, RobotState, Sample, Source
 from .config import RigConfig
-from .kernels import MAX_STEP_M, MAX_STEP_RAD, clip_delta
 from .robot import build_robot
 from .sources import build_source
 from .teleop import KeyInput, build_teleop

@@ -7,14 +7,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from mitas_data.episode.spec import EVENT_DTYPE
+from mitas_data.functional.events import integrate_frames
 from mitas_data.sim.config import NS_PER_MS, EvetacConfig
-from mitas_data.sim.evetac import (
-    DotPattern,
-    EventCamera,
-    integrate_frames,
-    noise_events,
-    to_event_array,
-)
+from mitas_data.sim.evetac import DotPattern, EventCamera, noise_events, to_event_array
 from mitas_data.sim.meshes import HeightMapCaster
 from mitas_data.sim.tasks.base import Tick
 

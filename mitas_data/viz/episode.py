@@ -42,8 +42,12 @@ from numpy.typing import NDArray
 
 from mitas_data.episode import EpisodeReader
 from mitas_data.episode.codec import MAX_PACKET_SPAN_NS
-
-from .kernels import bin_edges, event_counts, frame_activation, gelsight_difference
+from mitas_data.functional.activation import (
+    event_counts,
+    frame_activation,
+    gelsight_difference,
+    period_edges,
+)
 
 TIMELINE = "time"
 ON_COLOR = (64, 220, 64)
@@ -99,7 +103,7 @@ def _slices(ep: EpisodeReader, stream: str, slice_ns: int) -> list[tuple[int, in
     info = ep.streams.get(stream)
     if info is None or info.count == 0:
         return []
-    edges = bin_edges(info.first_ns, info.last_ns + 1, slice_ns)
+    edges = period_edges(info.first_ns, info.last_ns + 1, slice_ns)
     return [(int(a), int(b)) for a, b in itertools.pairwise(edges.tolist())]
 
 
@@ -236,13 +240,13 @@ class EpisodeLogger:
         t_start = info.first_ns // period * period
         step = -(-int(self.config.slice_ns) // period) * period  # slices of whole bins
         last = info.last_ns + MAX_PACKET_SPAN_NS  # a packet's events lie within this of its stamp
-        cuts = bin_edges(t_start, last, step)
+        cuts = period_edges(t_start, last, step)
         for lo, hi in zip(cuts[:-1].tolist(), cuts[1:].tolist(), strict=True):
             events = ep.read_events(start_ns=lo, end_ns=hi)
             if hi == int(cuts[-1]):  # no empty bins after the last event
                 end = int(events["t"][-1]) + 1 if len(events) else lo + period
                 hi = t_start + -(-(end - t_start) // period) * period
-            edges = bin_edges(lo, hi, period)
+            edges = period_edges(lo, hi, period)
             stamps = edges[1:] - 1  # a batch is shown at the end of its bin
             for polarity, entity in ((1, "evetac/events/on"), (0, "evetac/events/off")):
                 sel = events[events["p"] == polarity]

@@ -1,25 +1,29 @@
-"""The files of ``mitas attention-report``: CSV, PNG plot, HTML page and Rerun recording."""
+"""``mitas attention-report``: a policy's attention trace (:mod:`mitas_data.evaluation.attention`)
+rendered as CSV, PNG plot, HTML page and Rerun recording."""
 
 from __future__ import annotations
 
 import base64
 import csv
 import html
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import rerun as rr
 
 from mitas_data.errors import DataError
+from mitas_data.evaluation.attention import (
+    MODALITIES,
+    AttentionConfig,
+    AttentionTrace,
+    replay_attention,
+)
+from mitas_data.functional.activation import PHASES, phase_means
 
-from .kernels import PHASES, phase_means
 from .plot import SERIES_COLORS, attention_plot
-
-if TYPE_CHECKING:
-    from mitas_data.attention import AttentionConfig, AttentionTrace
 
 #: CSV columns, in order.
 CSV_COLUMNS = (
@@ -68,7 +72,6 @@ def write_csv(trace: AttentionTrace, path: Path, *, t0_ns: int) -> None:
 
 def plot_png(trace: AttentionTrace, *, t0_ns: int, title: str) -> bytes:
     """The attention plot as PNG bytes."""
-    from mitas_data.attention import MODALITIES
 
     label = {
         "frames": "Evetac activation (L1 to base image, grey levels/px)",
@@ -101,7 +104,6 @@ def write_html(
     config: AttentionConfig,
 ) -> None:
     """A self-contained page: facts, the plot (base64 PNG) and mean attention per phase."""
-    from mitas_data.attention import MODALITIES
 
     means = phase_means(trace.step_phase, trace.shares)
     extra = phase_means(trace.step_phase, trace.extra[:, None])
@@ -161,7 +163,6 @@ def log_attention(
 ) -> None:
     """Per-modality attention (``attention/shares``) and the phase changes
     (``attention/phase``, text) on the episode's timeline."""
-    from mitas_data.attention import MODALITIES
 
     from .episode import TIMELINE
 
@@ -178,3 +179,60 @@ def log_attention(
         rec.set_time(TIMELINE, duration=np.timedelta64(a - t0_ns, "ns"))
         rec.log(f"{prefix}/attention/phase", rr.TextLog(name))
     rec.reset_time()
+
+
+def attention_report(
+    run: str | Path,
+    episode: str | Path,
+    out: str | Path,
+    config: AttentionConfig | None = None,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReportFiles:
+    """Replay ``run`` over ``episode`` and write ``<stem>_attention.{rrd,png,csv,html}`` into
+    ``out``: the sensor streams and attention on one timeline, the plot, one CSV row per
+    control step and a page with the plot and mean attention per phase."""
+    from mitas_data.episode import EpisodeReader
+    from mitas_data.viz import VizConfig, layouts_for, open_recording
+    from mitas_data.viz.episode import EpisodeLogger
+
+    cfg = config or AttentionConfig()
+    episode, out = Path(episode), Path(out)
+    trace = replay_attention(run, episode, cfg, progress=progress)
+    with EpisodeReader(episode) as ep:
+        t0, task, success = ep.start_ns, ep.info.task, ep.success
+    out.mkdir(parents=True, exist_ok=True)
+    stem = episode.stem
+    files = ReportFiles(
+        rrd=out / f"{stem}_attention.rrd",
+        png=out / f"{stem}_attention.png",
+        csv=out / f"{stem}_attention.csv",
+        html=out / f"{stem}_attention.html",
+    )
+    outcome = {True: "success", False: "failure", None: "unknown"}[success]
+    title = f"Cross-attention per modality: {stem} ({task}, {outcome})"
+    write_csv(trace, files.csv, t0_ns=t0)
+    png = plot_png(trace, t0_ns=t0, title=title)
+    files.png.write_bytes(png)
+    facts = {
+        "run": str(Path(run)),
+        "episode": str(episode),
+        "task": task,
+        "outcome": outcome,
+        "sensors": "+".join(trace.sensors),
+        "control steps": str(len(trace.times_ns)),
+        "flow steps": f"{cfg.flow_steps} (attention averaged over {cfg.capture})",
+        "seed": str(cfg.seed),
+        "activation": trace.activation_source,
+    }
+    write_html(trace, files.html, png=png, title=title, facts=facts, config=cfg)
+    viz_cfg = VizConfig()
+    ((_, name, layout),) = layouts_for([episode], attention=True)
+    rec = open_recording([layout], save=files.rrd, config=viz_cfg, spawn=False)
+    try:
+        logged = EpisodeLogger(rec, viz_cfg).log(episode, name)
+        log_attention(rec, trace, prefix=logged.prefix, t0_ns=logged.t0_ns)
+    finally:
+        rec.flush()
+        rec.disconnect()
+    return files

@@ -3,7 +3,8 @@ from __future__ import annotations
 import pytest
 
 from mitas_data.errors import ConfigError
-from mitas_data.model import ModelConfig, parse_sensors, preset, sensors_label
+from mitas_data.model import ModelConfig, preset
+from mitas_data.sensors import parse_sensors, sensors_label
 
 
 def test_parse_sensors_canonical_order() -> None:

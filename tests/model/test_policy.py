@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from mitas_data.errors import ConfigError, DataError
-from mitas_data.model import MitasPolicy, ModelConfig, build_model, parse_sensors, preset
+from mitas_data.model import MitasPolicy, ModelConfig, build_model, preset
+from mitas_data.sensors import parse_sensors
 
 from .conftest import make_batch, perturb_zero_init
 from .test_params import PAPER
@@ -37,7 +38,7 @@ def test_full_size_shapes(model: str, sensors: str, cotrain: bool) -> None:
     assert actions.shape == (1, 16, 4)
 
 
-@pytest.mark.parametrize("sensors", ["V", "G", "E", "V+G", "V+E", "G+E", "V+G+E"])
+@pytest.mark.parametrize("sensors", ["V", "V+G", "V+E", "V+G+E"])
 def test_tiny_every_sensor_subset(sensors: str) -> None:
     policy = build_model(preset("tiny", sensors=sensors))
     batch = make_batch(2)
@@ -48,7 +49,7 @@ def test_tiny_every_sensor_subset(sensors: str) -> None:
     assert policy.encode(batch).shape == (2, policy.config.tokens_per_obs(), 64)
 
 
-@pytest.mark.parametrize("sensors", ["V", "G+E", "V+E", "V+G+E"])
+@pytest.mark.parametrize("sensors", ["V", "V+G", "V+E", "V+G+E"])
 def test_small_sparsh_sensor_subsets(sensors: str) -> None:
     cfg = ModelConfig(model="sparsh-x", sensors=parse_sensors(sensors), **SMALL_SPARSH)
     policy = build_model(cfg)
@@ -56,6 +57,16 @@ def test_small_sparsh_sensor_subsets(sensors: str) -> None:
     assert torch.isfinite(policy.loss(batch))
     assert policy.encode(batch).shape == (2, policy.config.tokens_per_obs(), 32)
     assert policy.sample(batch, steps=2).shape == (2, 16, 4)
+
+
+@pytest.mark.parametrize("sensors", ["G", "E", "G+E"])
+def test_a_subset_without_the_wrist_camera_is_refused_as_by_the_data_layer(sensors: str) -> None:
+    from mitas_data.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="wrist camera"):
+        preset("tiny", sensors=sensors)
+    with pytest.raises(ConfigError, match="wrist camera"):
+        ModelConfig(sensors=tuple(parse_sensors("V+G+E")[1:]))
 
 
 def test_only_configured_keys_are_required() -> None:

@@ -12,8 +12,8 @@ import pytest
 from mitas_cli.main import main
 from mitas_data.episode import EpisodeReader
 from mitas_data.episode.spec import EVENT_FRAME_NEUTRAL, EVENT_FRAME_STEP
-from mitas_data.rig.kernels import crop_resize
-from mitas_data.sim.evetac import integrate_frames
+from mitas_data.functional.events import integrate_frames
+from mitas_data.functional.frames import crop_resize
 
 from .conftest import DRY_RUN
 

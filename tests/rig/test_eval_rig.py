@@ -19,7 +19,8 @@ def test_policy_runs_closed_loop_on_the_dry_run_rig(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from mitas_data.sim import record_sim
-    from mitas_data.train import TrainConfig, train
+    from mitas_data.training.config import TrainConfig
+    from mitas_data.training.loop import train
 
     monkeypatch.setenv("MITAS_CACHE_DIR", str(tmp_path / "cache"))
     (sim,) = record_sim(tmp_path / "sim", episodes=1, seed=5)

@@ -12,10 +12,11 @@ import numpy as np
 
 from mitas_data.episode import EVENT_DTYPE, EpisodeReader
 from mitas_data.episode.spec import EVENT_FRAME_NEUTRAL, EVENT_FRAME_STEP
+from mitas_data.functional import clip_delta, crop_resize, frames_skipped
+from mitas_data.functional.events import integrate_frames
 from mitas_data.rig import load_rig_config, record_rig
-from mitas_data.rig.kernels import EventPacketizer, clip_delta, crop_resize, frames_skipped
+from mitas_data.rig.packets import EventPacketizer
 from mitas_data.rig.teleop import KeyInput
-from mitas_data.sim.evetac import integrate_frames
 
 from .conftest import DRY_RUN
 

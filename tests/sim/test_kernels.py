@@ -5,15 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from mitas_data.episode.spec import EVENT_DTYPE
+from mitas_data.functional.activation import frame_activation
+from mitas_data.functional.events import integrate_frames
 from mitas_data.sim.config import EvetacConfig, GelSightConfig
-from mitas_data.sim.evetac import (
-    DotPattern,
-    EventCamera,
-    activation,
-    integrate_frames,
-    noise_events,
-    to_event_array,
-)
+from mitas_data.sim.evetac import DotPattern, EventCamera, noise_events, to_event_array
 from mitas_data.sim.gelsight import GelSightRenderer, deform, penetration
 from mitas_data.sim.meshes import HeightMapCaster, PadGrid, key_mesh
 
@@ -74,7 +69,7 @@ def test_integrated_frames_step_and_wrap_like_evetac() -> None:
     assert frames[0, 0, 0] == (127 + 9 * 15) % 256  # nine ON events wrap past 255
     assert frames[0, 1, 1] == 127 - 15 and frames[1, 1, 1] == 127 - 15
     assert np.count_nonzero(frames != 127) == 3
-    assert activation(frames)[0] > 0
+    assert frame_activation(frames)[0] > 0
 
 
 def test_dot_pattern_has_63_dots_and_moves_with_displacement() -> None:

@@ -16,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from mitas_data.rig.packets import NS_PER_MS, EventPacketizer
+
 from ...episode import SensorInfo
 from ...episode.spec import EVENT_DTYPE
 from ..base import DeviceError, HostClock, Sample, require
 from ..config import SourceConfig, Table
-from ..kernels import NS_PER_MS, EventPacketizer
 from .common import Stamper, sleep_until
 
 #: Event-file replay wakes this often, s (packets are cut on the packet grid regardless).

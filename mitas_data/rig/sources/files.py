@@ -10,10 +10,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mitas_data.functional.frames import crop_resize
+
 from ...episode import SensorInfo
 from ..base import DeviceError, HostClock, Sample
 from ..config import SourceConfig
-from ..kernels import crop_resize
 from .common import Stamper, sleep_until
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm")

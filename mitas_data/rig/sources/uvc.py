@@ -17,10 +17,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mitas_data.functional.frames import crop_resize, frames_skipped
+
 from ...episode import SensorInfo
 from ..base import DeviceError, HostClock, Sample
 from ..config import SourceConfig
-from ..kernels import crop_resize, frames_skipped
 from .common import Stamper
 
 #: GelSight Mini: its single capture mode, vendor border crop and output size, mm per px at it.

@@ -1,0 +1,425 @@
+"""PyTorch dataset of training windows over episode files or folders (the torch boundary).
+
+``WindowDataset(paths, sensors="V+G+E")`` yields one dict of tensors per observation: the
+selected sensor keys, ``action``, ``action_mask`` (see :mod:`mitas_data.data.windows` for shapes,
+ranges and policies), plus ``episode`` (index into ``dataset.episodes``) and ``time_ns``.
+
+* Split by episode: files are sorted, permuted with ``np.random.default_rng(seed)``, and the first
+  ``round(val_fraction · n)`` (at least one when ``n > 1`` and ``val_fraction > 0``) form ``val``.
+* Statistics (:mod:`mitas_data.data.stats`) cover every episode found (both splits); they are read
+  from ``mitas_stats.json`` beside the data when it matches these episodes and parameters, else
+  computed and written there. Explicit ``stats`` are checked and used as given.
+* Cache (an implementation detail): decoded, resized frames and event counts per episode live in
+  ``cache_dir`` (default ``$MITAS_CACHE_DIR`` or ``~/.cache/mitas/windows``), built on first use,
+  keyed by a fingerprint of the episode (size, mtime, first and last MiB) and the parameters
+  that shape each array, written to a temporary folder and renamed into place (two builders may
+  race; one rename wins), and trimmed to ``cache_max_bytes`` (least recently used first).
+* Workers: the dataset holds paths and small index arrays; each process opens read-only memory
+  maps lazily, so memory is bounded by the batch, not the dataset.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from mitas_data.data.cache import (
+    PreparedEpisode,
+    WindowCache,
+    default_cache_dir,
+    episode_fingerprint,
+    prepare_episode,
+)
+from mitas_data.data.stats import STATS_FILE, NormStats, compute_stats
+from mitas_data.data.windows import WindowConfig
+from mitas_data.episode.spec import EVENT_FRAME_NEUTRAL
+from mitas_data.errors import DataError, MissingStreamError
+from mitas_data.functional import (
+    action_chunks,
+    counts_to_frames,
+    event_frames_to_signed,
+    minmax_normalize,
+)
+from mitas_data.sensors import parse_sensors
+
+__all__ = [
+    "WindowDataset",
+    "default_cache_dir",
+    "episode_fingerprint",
+    "find_episodes",
+    "split_episodes",
+    "to_model_batch",
+    "to_model_inputs",
+]
+
+_STATS_SAMPLES = 32  # frames per episode and sensor used for image statistics
+
+Split = Literal["train", "val", "all"]
+
+
+def find_episodes(paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]]) -> list[Path]:
+    """Episode files (``*.mcap``) from files and folders (recursive), sorted, de-duplicated."""
+    items = [paths] if isinstance(paths, str | os.PathLike) else list(paths)
+    found: set[Path] = set()
+    for raw in items:
+        p = Path(raw)
+        if p.is_dir():
+            found.update(q.resolve() for q in p.rglob("*.mcap"))
+        elif p.is_file():
+            found.add(p.resolve())
+        else:
+            raise DataError("no such episode file or folder", path=p)
+    if not found:
+        raise DataError(f"no episode files (*.mcap) in {', '.join(map(str, items))}")
+    return sorted(found)
+
+
+def split_episodes(
+    files: Sequence[Path], *, split: Split, val_fraction: float, seed: int
+) -> list[Path]:
+    """Deterministic split by episode (see module docstring)."""
+    n = len(files)
+    if split == "all" or n == 0:
+        return list(files)
+    n_val = round(val_fraction * n)
+    if n > 1 and val_fraction > 0:
+        n_val = min(max(n_val, 1), n - 1)
+    order = np.random.default_rng(seed).permutation(n)
+    chosen = set(order[:n_val].tolist()) if split == "val" else set(order[n_val:].tolist())
+    return [f for i, f in enumerate(files) if i in chosen]
+
+
+class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
+    """Training windows over episode files or folders (see module docstring).
+
+    Args:
+        paths: episode files and/or folders (searched recursively for ``*.mcap``).
+        sensors: ``"V"``, ``"V+G"``, ``"V+E"``, ``"V+G+E"`` or a list of sensor keys.
+        config: window parameters (default :class:`WindowConfig`).
+        split, val_fraction, seed: episode split.
+        stats: normalisation statistics to use as given (e.g. from a checkpoint).
+        stats_path: where statistics are stored (default ``mitas_stats.json`` in the data folder).
+        cache_dir, cache_max_bytes: the on-disk cache and its bound.
+        on_missing: ``"error"`` (default) or ``"skip"`` (with a warning) for episodes lacking a
+            selected sensor's stream.
+    """
+
+    def __init__(
+        self,
+        paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+        *,
+        sensors: str | Sequence[str] = "V+G+E",
+        config: WindowConfig | None = None,
+        split: Split = "all",
+        val_fraction: float = 0.1,
+        seed: int = 0,
+        stats: NormStats | None = None,
+        stats_path: str | os.PathLike[str] | None = None,
+        cache_dir: str | os.PathLike[str] | None = None,
+        cache_max_bytes: int = 50 * 2**30,
+        on_missing: Literal["error", "skip"] = "error",
+    ) -> None:
+        self.config = config or WindowConfig()
+        self.sensors = parse_sensors(sensors)
+        self.split, self.seed = split, seed
+        files = find_episodes(paths)
+        cache = WindowCache(Path(cache_dir) if cache_dir else default_cache_dir(), cache_max_bytes)
+        prepared: list[PreparedEpisode] = []
+        for f in files:
+            try:
+                prepared.append(prepare_episode(cache, f, self.config, self.sensors))
+            except MissingStreamError as err:
+                if on_missing != "skip":
+                    raise
+                warnings.warn(f"skipping episode: {err.render()}", stacklevel=2)
+        if not prepared:
+            raise DataError("no usable episodes", hint="check the sensor subset and the files")
+        cache.trim()
+        self.cache_built = list(cache.built)
+        self.stats = self._stats(prepared, files, stats, stats_path, paths)
+        chosen = set(
+            split_episodes(
+                [e.path for e in prepared], split=split, val_fraction=val_fraction, seed=seed
+            )
+        )
+        self._episodes = [e for e in prepared if e.path in chosen]
+        self.episodes = [e.path for e in self._episodes]
+        self._offsets = np.cumsum([0] + [len(e.obs_action) for e in self._episodes])
+        self._lo = self.stats.action.min
+        self._hi = self.stats.action.max
+        self._maps: dict[tuple[int, int, str], NDArray[Any]] = {}
+
+    def _stats(
+        self,
+        eps: list[PreparedEpisode],
+        files: list[Path],
+        given: NormStats | None,
+        stats_path: str | os.PathLike[str] | None,
+        paths: Any,
+    ) -> NormStats:
+        if given is not None:
+            given.check(self.sensors)
+            return given
+        blob = json.dumps([sorted(e.fingerprint for e in eps), self.config.fingerprint()])
+        fingerprint = hashlib.sha256(blob.encode()).hexdigest()[:20]
+        target = Path(stats_path) if stats_path else _data_root(paths, files) / STATS_FILE
+        if target.exists():
+            stored = NormStats.load(target)  # malformed files are an error, not a silent redo
+            if stored.meta.get("fingerprint") == fingerprint and all(
+                s in stored.images for s in self.sensors
+            ):
+                return stored
+        images: dict[str, list[NDArray[np.float32]]] = {s: [] for s in self.sensors}
+        for e in eps:
+            for s in self.sensors:
+                arr = np.load(
+                    e.dirs[s] / ("counts.npy" if self._is_events(s) else "frames.npy"),
+                    mmap_mode="r",
+                )
+                pick = np.unique(np.linspace(0, len(arr) - 1, _STATS_SAMPLES).astype(np.int64))
+                images[s].append(self._values(s, np.asarray(arr[pick])))
+        stats = compute_stats(
+            [e.actions for e in eps],
+            images,
+            meta={
+                "fingerprint": fingerprint,
+                "episodes": len(eps),
+                "windows": int(sum(len(e.obs_action) for e in eps)),
+                "config": self.config.to_dict(),
+                "sensors": list(self.sensors),
+            },
+        )
+        try:
+            stats.save(target)
+        except OSError as err:
+            warnings.warn(f"cannot store statistics at {target}: {err}", stacklevel=3)
+        return stats
+
+    def _is_events(self, sensor: str) -> bool:
+        return sensor == "evetac" and self.config.evetac_source == "events"
+
+    def _values(self, sensor: str, raw: NDArray[Any]) -> NDArray[np.float32]:
+        """Cached arrays → model-input values, channels last for RGB."""
+        if self._is_events(sensor):
+            return counts_to_frames(raw, scale=self.config.event_scale)
+        if sensor == "evetac":
+            return event_frames_to_signed(raw)
+        return raw.astype(np.float32) / np.float32(255.0)
+
+    # --- access ----------------------------------------------------------------------------------
+
+    def __len__(self) -> int:
+        return int(self._offsets[-1])
+
+    def _map(self, e: int, sensor: str) -> NDArray[Any]:
+        key = (os.getpid(), e, sensor)  # opened lazily in each worker process
+        m = self._maps.get(key)
+        if m is None:
+            name = "counts.npy" if self._is_events(sensor) else "frames.npy"
+            m = self._maps[key] = np.load(self._episodes[e].dirs[sensor] / name, mmap_mode="r")
+        return m
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        if not 0 <= int(i) < len(self):
+            raise IndexError(i)
+        b = self.batch([int(i)], shared=False)
+        return {k: (int(v[0]) if k in ("episode", "time_ns") else v[0]) for k, v in b.items()}
+
+    def batch(
+        self, indices: Sequence[int], *, shared: bool | None = None, compact: bool = False
+    ) -> dict[str, torch.Tensor]:
+        """A collated batch, filled in place; in shared memory when ``shared`` (default: inside
+        a DataLoader worker), so handing it to the main process copies nothing.
+
+        ``compact``: sensor keys stay in their stored integer form (uint8 images 0–255, int8
+        Evetac counts or uint8 Evetac frames), 4× fewer bytes; :func:`to_model_inputs` turns
+        them into the float inputs on the training device, bit-identical to ``compact=False``.
+        """
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size and (int(idx.min()) < 0 or int(idx.max()) >= len(self)):
+            raise IndexError(f"indices outside 0..{len(self) - 1}")
+        if shared is None:
+            shared = torch.utils.data.get_worker_info() is not None
+        shapes: dict[str, tuple[int, ...]] = {
+            **self.config.shapes(self.sensors),
+            "episode": (),
+            "time_ns": (),
+        }
+        out: dict[str, torch.Tensor] = {}
+        for key, shape in shapes.items():
+            dt = {"action_mask": torch.bool, "episode": torch.int64, "time_ns": torch.int64}.get(
+                key, torch.float32
+            )
+            if compact and key in self.sensors:
+                dt = torch.int8 if self._is_events(key) else torch.uint8
+            out[key] = _empty((len(idx), *shape), dt, shared=shared)
+        views = {k: v.numpy() for k, v in out.items()}
+        for j, i in enumerate(idx):
+            self._fill(int(i), views, j, compact=compact)
+        return out
+
+    def _fill(self, i: int, out: dict[str, NDArray[Any]], j: int, *, compact: bool) -> None:
+        e = int(np.searchsorted(self._offsets, np.int64(i), side="right")) - 1
+        ep, r = self._episodes[e], i - int(self._offsets[e])
+        cfg, n_obs = self.config, self.config.n_obs
+        for s in self.sensors:
+            src = self._map(e, s)
+            if self._is_events(s):  # int8 counts [n_obs, bins, h, w] → clip(scale·count)
+                dst = out[s][j].reshape(n_obs, *src.shape[1:])
+                if compact:
+                    dst[...] = src[ep.history[r]]
+                    continue
+                np.multiply(src[ep.history[r]], np.float32(cfg.event_scale), out=dst)
+                np.clip(dst, np.float32(-0.5), np.float32(0.5), out=dst)
+                continue
+            sel = ep.sample_idx[s][r]  # [n_obs, n_frames]
+            frames = src[sel.reshape(-1)].reshape(*sel.shape, *src.shape[1:])
+            if s == "evetac":  # uint8 [n_obs, n, h, w], 127 = no event
+                dst = out[s][j].reshape(frames.shape)
+                if compact:
+                    dst[...] = frames
+                    continue
+                np.subtract(frames, np.float32(EVENT_FRAME_NEUTRAL), out=dst)
+                np.multiply(dst, np.float32(1.0 / 255.0), out=dst)
+                np.clip(dst, np.float32(-0.5), np.float32(0.5), out=dst)
+            else:  # uint8 [n_obs, n, h, w, 3] → [n_obs, 3n, h, w], frame-major channels
+                n, h, w = frames.shape[1:4]
+                dst = out[s][j].reshape(n_obs, n, 3, h, w)
+                if compact:
+                    dst[...] = frames.transpose(0, 1, 4, 2, 3)
+                    continue
+                np.multiply(frames.transpose(0, 1, 4, 2, 3), np.float32(1.0 / 255.0), out=dst)
+        rows = ep.obs_action[r : r + 1]
+        chunk, mask = action_chunks(ep.actions, horizon=cfg.horizon, indices=rows)
+        out["action"][j] = minmax_normalize(chunk[0], self._lo, self._hi)
+        out["action_mask"][j] = mask[0]
+        out["episode"][j] = e
+        out["time_ns"][j] = ep.action_ns[ep.obs_action[r]]
+
+    def loader(
+        self,
+        *,
+        batch_size: int = 64,
+        shuffle: bool = True,
+        num_workers: int = 2,
+        seed: int = 0,
+        drop_last: bool = False,
+        compact: bool = False,
+        **kwargs: Any,
+    ) -> torch.utils.data.DataLoader[dict[str, torch.Tensor]]:
+        """A DataLoader that fetches whole batches (one fill, no per-item collate copy).
+
+        Shuffling is deterministic for ``seed``; batches equal ``default_collate`` of items.
+        ``compact`` batches need :func:`to_model_inputs` (see :meth:`batch`).
+        """
+        gen = torch.Generator().manual_seed(seed)
+        base: torch.utils.data.Sampler[int] = (
+            torch.utils.data.RandomSampler(self, generator=gen)
+            if shuffle
+            else torch.utils.data.SequentialSampler(self)
+        )
+        sampler = torch.utils.data.BatchSampler(base, batch_size, drop_last)
+        return torch.utils.data.DataLoader(
+            _Batches(self, compact=compact),
+            sampler=sampler,
+            batch_size=None,
+            num_workers=num_workers,
+            persistent_workers=num_workers > 0,
+            **kwargs,
+        )
+
+    def fingerprint(self) -> str:
+        """Hash of this split's episode contents (as fingerprinted when preparing them) and
+        the window parameters: equal iff the same windows would be cut."""
+        blob = json.dumps([[e.fingerprint for e in self._episodes], self.config.fingerprint()])
+        return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+    def describe(self) -> dict[str, Any]:
+        """Parameters and sizes, JSON-ready (recorded with whatever is built from the data)."""
+        return {
+            "count": len(self),
+            "episodes": len(self.episodes),
+            "split": self.split,
+            "seed": self.seed,
+            "sensors": list(self.sensors),
+            "shapes": {k: list(v) for k, v in self.config.shapes(self.sensors).items()},
+            "config": self.config.to_dict(),
+        }
+
+
+class _Batches(torch.utils.data.Dataset[dict[str, torch.Tensor]]):
+    """Adapter: indexed by a list of indices, returns the collated batch."""
+
+    def __init__(self, ds: WindowDataset, *, compact: bool) -> None:
+        self.ds, self.compact = ds, compact
+
+    def __getitem__(self, indices: Sequence[int]) -> dict[str, torch.Tensor]:  # type: ignore[override]
+        return self.ds.batch(indices, compact=self.compact)
+
+    def __len__(self) -> int:
+        return len(self.ds)
+
+
+def to_model_inputs(
+    batch: dict[str, torch.Tensor],
+    config: WindowConfig,
+    *,
+    device: torch.device | str | None = None,
+    non_blocking: bool = False,
+) -> dict[str, torch.Tensor]:
+    """A compact batch (see :meth:`WindowDataset.batch`) → float model inputs on ``device``.
+
+    Integer sensor tensors are moved first and converted there, with the same float32
+    operations as the CPU path; float tensors are only moved.
+    """
+    out: dict[str, torch.Tensor] = {}
+    for k, v in batch.items():
+        x = v.to(device, non_blocking=non_blocking) if device is not None else v
+        if k == "evetac" and x.dtype == torch.int8:
+            x = (x.to(torch.float32) * _f32(config.event_scale)).clamp_(-0.5, 0.5)
+        elif k == "evetac" and x.dtype == torch.uint8:
+            x = (x.to(torch.float32) - float(EVENT_FRAME_NEUTRAL)) * _f32(1.0 / 255.0)
+            x = x.clamp_(-0.5, 0.5)
+        elif k in ("wrist", "gelsight") and x.dtype == torch.uint8:
+            x = x.to(torch.float32) * _f32(1.0 / 255.0)
+        out[k] = x
+    return out
+
+
+def to_model_batch(
+    batch: Mapping[str, Any], device: torch.device | str | None = None
+) -> dict[str, torch.Tensor]:
+    """The tensors of a batch that a policy reads (everything but ``time_ns``), on ``device``."""
+    return {
+        k: v.to(device) for k, v in batch.items() if isinstance(v, torch.Tensor) and k != "time_ns"
+    }
+
+
+def _f32(v: float) -> torch.Tensor:
+    """A 0-d float32 tensor: multiplies exactly like numpy's float32 scalar."""
+    return torch.tensor(np.float32(v), dtype=torch.float32)
+
+
+def _empty(shape: tuple[int, ...], dtype: torch.dtype, *, shared: bool) -> torch.Tensor:
+    """An uninitialised tensor, allocated straight in shared memory when ``shared``."""
+    if not shared:
+        return torch.empty(shape, dtype=dtype)
+    elem = torch.empty(0, dtype=dtype)
+    storage = elem._typed_storage()._new_shared(int(np.prod(shape)), device=elem.device)
+    return elem.new(storage).resize_(*shape)
+
+
+def _data_root(paths: Any, files: list[Path]) -> Path:
+    items = [paths] if isinstance(paths, str | os.PathLike) else list(paths)
+    if len(items) == 1 and Path(items[0]).is_dir():
+        return Path(items[0])
+    return Path(os.path.commonpath([str(f.parent) for f in files]))

@@ -1,0 +1,201 @@
+"""Closed-loop evaluation of a trained policy in the simulated rig (``mitas eval RUN --sim``).
+
+Each rollout resets the task with a per-episode seed, feeds every sensor sample into an
+:class:`~mitas_data.data.live.ObservationBuffer`, and at 15 Hz control asks the policy for an action
+chunk (K Euler steps) whenever the previous plan is used up, executing its first ``n_act``
+actions (the paper replans after 1-3). The policy waits (zero action) until every stream it reads
+has delivered a frame. Every rollout is written as an episode file (operator ``policy:RUN``), so
+``validate``, ``viz`` and ``attention-report`` work on it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mitas_data.data.live import ObservationBuffer
+from mitas_data.errors import ConfigError, EpisodeWriteError
+from mitas_data.evaluation.runs import LoadedRun, load_run
+from mitas_data.functional import minmax_unnormalize
+from mitas_data.training.sampling import step_generator
+
+
+@dataclass(frozen=True, slots=True)
+class Rollout:
+    """One closed-loop episode."""
+
+    path: Path
+    task: str
+    seed: int
+    success: bool
+    steps: int
+    metrics: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class SimEvaluation:
+    """Success over ``episodes`` rollouts with a 95 % Wilson score interval."""
+
+    run: Path
+    task: str
+    episodes: int
+    successes: int
+    ci95: tuple[float, float]
+    rollouts: list[Rollout]
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.episodes if self.episodes else 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "run": str(self.run),
+            "task": self.task,
+            "episodes": self.episodes,
+            "successes": self.successes,
+            "success_rate": self.success_rate,
+            "ci95": list(self.ci95),
+            "rollouts": [
+                {
+                    "path": str(r.path),
+                    "seed": r.seed,
+                    "success": r.success,
+                    "steps": r.steps,
+                    **r.metrics,
+                }
+                for r in self.rollouts
+            ],
+        }
+
+
+def wilson_interval(successes: int, n: int, *, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+class PolicyActor:
+    """Turns sensor samples into actions with a loaded run (receding-horizon chunks)."""
+
+    def __init__(
+        self,
+        loaded: LoadedRun,
+        *,
+        event_hw: tuple[int, int],
+        n_act: int,
+        flow_steps: int,
+        seed: int,
+    ) -> None:
+        if not 1 <= n_act <= loaded.policy.config.horizon:
+            raise ConfigError(
+                f"must be in 1..{loaded.policy.config.horizon}, got {n_act}", field="n_act"
+            )
+        self.loaded = loaded
+        self.buffer = ObservationBuffer(loaded.window, loaded.sensors, event_hw=event_hw)
+        self.n_act, self.flow_steps, self.seed = n_act, flow_steps, seed
+        self._plan: list[np.ndarray] = []
+        self._plans = 0
+        self.device = next(loaded.policy.parameters()).device
+
+    def observe(self, samples: dict[str, list[tuple[int, Any]]]) -> None:
+        self.buffer.add(samples)
+
+    def act(self, t_ns: int) -> np.ndarray:
+        """The action (4,) [m, m, m, rad] to issue at ``t_ns``."""
+        if not self.buffer.ready():
+            return np.zeros(4)
+        if not self._plan:
+            obs = {
+                k: torch.from_numpy(v)[None].to(self.device)
+                for k, v in self.buffer.observation(t_ns).items()
+            }
+            chunk = self.loaded.policy.sample(
+                obs, steps=self.flow_steps, generator=step_generator(self.seed, self._plans, 3)
+            )
+            self._plans += 1
+            stats = self.loaded.stats.action
+            acts = minmax_unnormalize(chunk[0].cpu().numpy(), stats.min, stats.max).astype(
+                np.float64
+            )
+            self._plan = list(acts[: self.n_act])
+        return self._plan.pop(0)
+
+
+def evaluate_sim(
+    run: str | Path,
+    *,
+    task: str = "key_insertion",
+    episodes: int = 10,
+    out: Path,
+    seed: int = 0,
+    n_act: int = 2,
+    flow_steps: int = 10,
+    overwrite: bool = False,
+    device: str = "cpu",
+    max_steps: int | None = None,
+    progress: Callable[[int, int, Rollout], None] | None = None,
+) -> SimEvaluation:
+    """Run ``episodes`` closed-loop rollouts of ``run`` on ``task``; episodes and a JSON summary
+    (``eval_sim.json``) go to ``out``. ``max_steps`` cuts rollouts shorter than the task's own
+    time limit (a cut rollout that has not succeeded counts as a failure)."""
+    from mitas_data.sim import make_env
+    from mitas_data.sim.record import episode_file_name, episode_seed, record_sim_episode
+
+    loaded = load_run(run, device=device)
+    env = make_env(task, seed=seed)
+    cfg = env.config
+    targets = [Path(out) / episode_file_name(i) for i in range(episodes)]
+    if not overwrite:
+        for p in targets:
+            if p.exists():
+                raise EpisodeWriteError(
+                    "episode exists", path=p, hint="pass --overwrite to replace it"
+                )
+    rollouts: list[Rollout] = []
+    limit = np.array([cfg.hard_step_m] * 3 + [cfg.hard_step_rad])
+    for i, path in enumerate(targets):
+        actor = PolicyActor(
+            loaded,
+            event_hw=(cfg.evetac.height, cfg.evetac.width),
+            n_act=n_act,
+            flow_steps=flow_steps,
+            seed=episode_seed(seed, i),
+        )
+
+        def act(result: Any, actor: PolicyActor = actor) -> np.ndarray:
+            actor.observe(result.samples)
+            return np.clip(actor.act(result.t_ns), -limit, limit)
+
+        rec = record_sim_episode(
+            path,
+            task=task,
+            seed=seed,
+            episode_index=i,
+            overwrite=overwrite,
+            env=env,
+            act=act,
+            operator=f"policy:{Path(run).name}",
+            max_steps=max_steps,
+            extra={"run": str(run)},
+        )
+        rollouts.append(Rollout(path, task, rec.seed, rec.success, rec.steps, rec.metrics))
+        if progress is not None:
+            progress(i + 1, episodes, rollouts[-1])
+    wins = sum(r.success for r in rollouts)
+    result = SimEvaluation(
+        Path(run), task, episodes, wins, wilson_interval(wins, episodes), rollouts
+    )
+    (Path(out) / "eval_sim.json").write_text(json.dumps(result.to_json(), indent=2))
+    return result

@@ -1,0 +1,186 @@
+"""A trained policy closed-loop on a rig (``mitas eval RUN --rig FILE.toml``).
+
+The policy is the rig's teleop: the writer thread hands it every sample it writes (the same
+:class:`~mitas_data.data.live.ObservationBuffer` the sim rollouts use cuts the model input from
+them), and at each 15 Hz control step it returns the next action of its current plan, replanning
+(K Euler steps) when the plan is used up. The loop clips every action to the rig's limits and
+records each rollout as an episode (operator ``policy:RUN``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mitas_data.rig.base import RobotState, Sample
+from mitas_data.rig.config import RigConfig
+from mitas_data.rig.loop import RigEpisode, record_rig
+from mitas_data.rig.teleop import KeyInput
+
+
+class PolicyTeleop:
+    """A loaded run as a teleop: ``observe`` (writer thread) and ``action`` (control loop)."""
+
+    def __init__(self, actor: Any, *, run: Path) -> None:
+        self.actor = actor
+        self.operator = f"policy:{run.name}"
+        self._inbox: list[Sample] = []
+        self._lock = threading.Lock()
+        window = actor.loaded.window
+        self._streams = {window.stream_of(s) for s in actor.loaded.sensors} | {"action"}
+
+    def open(self) -> None:
+        """Run one plan on a blank observation, so the first real plan is not the slow one
+        (torch's first call)."""
+        import torch
+
+        from mitas_data.data.live import ObservationBuffer
+        from mitas_data.episode.spec import EVENT_DTYPE
+
+        loaded = self.actor.loaded
+        buf = ObservationBuffer(loaded.window, loaded.sensors, event_hw=self.actor.buffer.event_hw)
+        t = 10**9
+        rgb = np.zeros((120, 160, 3), np.uint8)
+        buf.add(
+            {
+                "wrist": [(t, rgb)],
+                "gelsight": [(t, rgb)],
+                "evetac_frames": [(t, np.full((120, 160), 127, np.uint8))],
+                "evetac": [(t, np.zeros(0, EVENT_DTYPE))],
+            }
+        )
+        dev = self.actor.device
+        obs = {k: torch.from_numpy(v)[None].to(dev) for k, v in buf.observation(t).items()}
+        gen = torch.Generator(device=dev).manual_seed(0)
+        with torch.no_grad():
+            loaded.policy.sample(obs, steps=self.actor.flow_steps, generator=gen)
+
+    def observe(self, sample: Sample) -> None:
+        if sample.stream in self._streams:
+            with self._lock:
+                self._inbox.append(sample)
+
+    def action(self, t_ns: int, state: RobotState) -> np.ndarray:
+        with self._lock:
+            inbox, self._inbox = self._inbox, []
+        samples: dict[str, list[tuple[int, Any]]] = {}
+        for s in inbox:
+            samples.setdefault(s.stream, []).append((s.publish_ns, s.payload))
+        self.actor.observe(samples)
+        return np.asarray(self.actor.act(t_ns), np.float64)
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass(frozen=True, slots=True)
+class RigEvaluation:
+    """Closed-loop rollouts of one run on one rig; ``successes`` counts known successes."""
+
+    run: Path
+    rig: str
+    episodes: list[RigEpisode] = field(default_factory=list)
+
+    @property
+    def successes(self) -> int:
+        return sum(1 for e in self.episodes if e.success)
+
+    @property
+    def known(self) -> int:
+        return sum(1 for e in self.episodes if e.success is not None)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "run": str(self.run),
+            "rig": self.rig,
+            "episodes": len(self.episodes),
+            "successes": self.successes,
+            "outcomes_known": self.known,
+            "rollouts": [
+                {
+                    "path": str(e.path),
+                    "success": e.success,
+                    "duration_s": e.duration_s,
+                    "stop_reason": e.stop_reason,
+                    "late_steps": e.late_steps,
+                    "clipped": e.clipped,
+                    "dropped": {k: v.dropped for k, v in e.streams.items()},
+                }
+                for e in self.episodes
+            ],
+        }
+
+
+def evaluate_rig(
+    run: str | os.PathLike[str],
+    config: RigConfig,
+    *,
+    episodes: int,
+    out: str | os.PathLike[str],
+    duration_s: float | None,
+    keys: KeyInput | None = None,
+    n_act: int = 2,
+    flow_steps: int = 10,
+    seed: int = 0,
+    device: str = "cpu",
+    threads: int | None = 1,
+    overwrite: bool = False,
+    on_episode: Callable[[RigEpisode], None] | None = None,
+    status: Callable[[str], None] | None = None,
+) -> RigEvaluation:
+    """Run ``episodes`` closed-loop rollouts of ``run`` on the rig of ``config``; episode files
+    and ``eval_rig.json`` go to ``out``. Outcomes come from keys (``y``/``n``) or, on the
+    simulated robot, from its task. ``threads``: torch CPU threads (default 1: intra-op
+    threads spinning beside the recorder's threads slow a CPU plan down by 10-100×; None keeps
+    torch's setting)."""
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
+    from mitas_data.evaluation.closed_loop import PolicyActor
+    from mitas_data.evaluation.runs import load_run
+    from mitas_data.sim.record import episode_seed
+
+    loaded = load_run(Path(run), device=device)
+    ev = next((s for s in config.sources if s.name == "evetac"), None)
+    hw = (0, 0)
+    if ev is not None:
+        t = ev.table.data
+        hw = (int(t.get("height", 0)), int(t.get("width", 0)))
+    if not all(hw):  # the event file knows its sensor size
+        from mitas_data.rig.sources import build_source
+
+        src = build_source(ev, base=config.base) if ev is not None else None
+        w = int(getattr(src, "width", 0) or 0)
+        h = int(getattr(src, "height", 0) or 0)
+        hw = (h, w)
+    results: list[RigEpisode] = []
+    for i in range(episodes):
+        actor = PolicyActor(
+            loaded, event_hw=hw, n_act=n_act, flow_steps=flow_steps, seed=episode_seed(seed, i)
+        )
+        teleop = PolicyTeleop(actor, run=Path(run))
+        results += record_rig(
+            config,
+            out,
+            episodes=1,
+            duration_s=duration_s,
+            keys=keys,
+            overwrite=overwrite,
+            first_index=i,
+            teleop=teleop,
+            extra={"run": str(run)},
+            on_episode=on_episode,
+            status=status,
+        )
+    result = RigEvaluation(Path(run), config.name, results)
+    Path(out).mkdir(parents=True, exist_ok=True)
+    (Path(out) / "eval_rig.json").write_text(json.dumps(result.to_json(), indent=2))
+    return result

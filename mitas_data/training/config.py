@@ -1,0 +1,129 @@
+"""Training options: :class:`TrainConfig` (every option of a run, the keys of ``--config
+FILE.toml``) and the architecture each option set trains (``tiny`` or ``paper`` widths).
+
+Importing this module does not import torch: loading a run for inference reads its options
+without the training loop.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from mitas_data.data.windows import WindowConfig
+from mitas_data.errors import CheckpointError, ConfigError
+from mitas_data.model.config import MODEL_KINDS, ModelConfig, preset
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class TrainConfig:
+    """Every option of a training run (also the keys of ``--config FILE.toml``)."""
+
+    model: str = "mitas"  # mitas | sparsh-x | vit | vit-cnn
+    preset: str = "tiny"  # tiny (CPU-sized widths) | paper (the paper's sizes)
+    sensors: str = "V+G+E"  # deployed sensor subset: V, V+G, V+E, V+G+E
+    cotrain: bool = False  # train with Evetac on half of each batch, deploy without it
+    steps: int = 2000  # optimiser steps
+    batch_size: int = 64  # global batch (split across DDP ranks)
+    lr_policy: float = 1e-4  # DiT head learning rate
+    lr_encoder: float = 1e-5  # perception encoder learning rate
+    betas: tuple[float, float] = (0.95, 0.999)  # Adam betas
+    weight_decay: float = 1e-6  # Adam (L2) weight decay
+    grad_clip: float = 1.0  # max global gradient norm
+    warmup_steps: int = 50  # linear warm-up before the cosine decay
+    val_fraction: float = 0.1  # share of episodes held out for validation
+    val_every: int = 200  # steps between validation losses (0: only at the end)
+    val_batches: int = 4  # batches per validation
+    checkpoint_every: int = 500  # steps between checkpoints (always one at the end)
+    keep_checkpoints: int = 3  # newest checkpoints kept
+    num_workers: int = 0  # DataLoader worker processes
+    seed: int = 0  # seeds the split, the batch order, noise and initialisation
+    window: dict[str, Any] = field(default_factory=dict)  # WindowConfig overrides
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "val_batches"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
+        for name in ("lr_policy", "lr_encoder", "grad_clip"):
+            if not float(getattr(self, name)) > 0:
+                raise ConfigError(f"must be > 0, got {getattr(self, name)}", field=name)
+        if not 0 <= self.val_fraction < 1:
+            raise ConfigError(f"must be in [0, 1), got {self.val_fraction}", field="val_fraction")
+        if self.model not in MODEL_KINDS:
+            raise ConfigError(
+                f"unknown model {self.model!r}; one of {', '.join(MODEL_KINDS)}", field="model"
+            )
+        if self.preset not in ("tiny", "paper"):
+            raise ConfigError(f"must be 'tiny' or 'paper', got {self.preset!r}", field="preset")
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        self.model_config()  # validates model, sensors and co-training
+        self.window_config()
+
+    def model_config(self) -> ModelConfig:
+        """The architecture this run trains."""
+        if self.preset == "tiny":
+            return tiny_model(self.model, sensors=self.sensors, cotrain=self.cotrain)
+        return preset(self.model, sensors=self.sensors, cotrain=self.cotrain)
+
+    def window_config(self) -> WindowConfig:
+        return WindowConfig.from_dict(self.window)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["betas"] = list(self.betas)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(f"unknown training option(s) {', '.join(unknown)}")
+        kw: dict[str, Any] = {k: tuple(v) if k == "betas" else v for k, v in d.items()}
+        return cls(**kw)
+
+    @classmethod
+    def from_toml(cls, path: Path, **overrides: Any) -> TrainConfig:
+        """Options from a TOML file, then ``overrides`` (command-line values) on top."""
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError as err:
+            raise ConfigError("no such config file", path=path) from err
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"not valid TOML: {err}", path=path) from err
+        return cls.from_dict({**data, **overrides})
+
+
+def tiny_model(model: str, *, sensors: str, cotrain: bool) -> ModelConfig:
+    """CPU-sized version of any model: the ``tiny`` preset's widths on that architecture."""
+    small = preset("tiny", sensors="V" if model in ("vit", "vit-cnn") else sensors, cotrain=cotrain)
+    if model == "mitas":
+        return small
+    return replace(
+        preset(model, sensors=sensors, cotrain=cotrain),
+        dim=small.dim,
+        heads=small.heads,
+        depth=small.depth,
+        time_dim=small.time_dim,
+        time_hidden=small.time_hidden,
+        stem_widths=small.stem_widths,
+        norm_groups=small.norm_groups,
+        fusion_depth=small.fusion_depth,
+        sparsh_uni_depth=2,
+        sparsh_fusion_depth=1,
+        sparsh_mlp_hidden=128,
+        sparsh_evetac_width=64,
+        vit_depth=2,
+        vit_mlp_hidden=128,
+    )
+
+
+def model_config_from_json(d: Mapping[str, Any]) -> ModelConfig:
+    """The ``model_config`` stored in a checkpoint (``ModelConfig.to_dict``) as a config."""
+    try:
+        return ModelConfig.from_dict(d)
+    except (ConfigError, TypeError) as err:
+        raise CheckpointError(f"checkpoint's model config does not fit this mitas: {err}") from err

@@ -1,0 +1,378 @@
+"""The training loop: the paper's recipe as a library function (``mitas train`` wraps it).
+
+Recipe (paper, "Training details"): Adam with betas (0.95, 0.999) and weight decay 1e-6, learning
+rate 1e-4 for the policy head and 1e-5 for the perception encoder, cosine decay after a linear
+warm-up, gradient-norm clipping at 1.0, batch 64. Validation loss on held-out episodes every
+``val_every`` steps. Everything random is a function of ``(seed, step)`` (see
+:mod:`mitas_data.training.sampling` and :mod:`mitas_data.training.objective`), so ``resume``
+continues exactly, and under ``torchrun`` each rank reads its shard of the same global batches
+(:mod:`mitas_data.training.distributed`).
+
+A run folder holds ``config.json`` (the resolved configuration), ``metrics.jsonl`` (one JSON
+object per step and per validation), ``stats.json`` (normalisation statistics of the training
+split), ``checkpoints/`` (:mod:`mitas_data.training.checkpoint`), and ``tensorboard/`` when the
+tensorboard package is installed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from mitas_data.data.dataset import WindowDataset, to_model_batch
+from mitas_data.data.stats import NormStats
+from mitas_data.errors import CheckpointError, UsageError
+from mitas_data.model import MitasPolicy, ModelConfig, build_model
+from mitas_data.training.checkpoint import (
+    latest_checkpoint,
+    load_checkpoint,
+    optimizer_from_tensors,
+    optimizer_to_tensors,
+    save_checkpoint,
+)
+from mitas_data.training.config import TrainConfig, model_config_from_json
+from mitas_data.training.distributed import Dist, unwrap, wrap
+from mitas_data.training.objective import policy_loss
+from mitas_data.training.sampling import StepBatchSampler, step_generator
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.jsonl"
+STATS_FILE = "stats.json"
+
+
+# --- the run folder and the optimiser -----------------------------------------------------------
+
+
+def check_run(out: Path, config: TrainConfig, *, resume: bool, force: bool) -> None:
+    """Refuse to clobber a run; on resume, the saved configuration must equal ``config``.
+    Writes nothing (see :func:`begin_run`)."""
+    cfg_path = out / CONFIG_FILE
+    if cfg_path.exists():
+        if resume:
+            saved = json.loads(cfg_path.read_text())
+            if saved != config.to_dict():
+                diff = sorted(k for k in saved if saved.get(k) != config.to_dict().get(k))
+                raise UsageError(
+                    f"--resume with other options than the run's ({', '.join(diff)})", path=out
+                )
+            return
+        if not force:
+            raise UsageError(
+                "folder already holds a run",
+                path=out,
+                hint="pass --resume to continue or --force to start over",
+            )
+    elif resume:
+        raise UsageError("nothing to resume: the folder holds no run", path=out)
+
+
+def begin_run(out: Path, config: TrainConfig, *, resume: bool) -> None:
+    """Write the run's configuration (after the data opened); a fresh run clears old files."""
+    cfg_path = out / CONFIG_FILE
+    if resume:
+        return
+    shutil.rmtree(out / "checkpoints", ignore_errors=True)
+    shutil.rmtree(out / "tensorboard", ignore_errors=True)
+    (out / METRICS_FILE).unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = cfg_path.with_name(CONFIG_FILE + ".tmp")
+    tmp.write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
+    os.replace(tmp, cfg_path)
+
+
+def make_optimizer(model: MitasPolicy, config: TrainConfig) -> torch.optim.Adam:
+    """Adam over two groups: encoder at ``lr_encoder``, head at ``lr_policy``."""
+    groups = model.parameter_groups()
+    return torch.optim.Adam(
+        [
+            {"params": groups["encoder"], "lr": config.lr_encoder, "name": "encoder"},
+            {"params": groups["head"], "lr": config.lr_policy, "name": "head"},
+        ],
+        betas=config.betas,
+        weight_decay=config.weight_decay,
+    )
+
+
+def lr_factor(step: int, *, steps: int, warmup: int) -> float:
+    """Learning-rate multiplier at ``step``: linear warm-up, then cosine decay to 0."""
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, steps - warmup)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def set_lr(opt: torch.optim.Optimizer, config: TrainConfig, step: int) -> None:
+    f = lr_factor(step, steps=config.steps, warmup=config.warmup_steps)
+    for group in opt.param_groups:
+        base = config.lr_encoder if group["name"] == "encoder" else config.lr_policy
+        group["lr"] = base * f
+
+
+# --- the run ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class StepMetrics:
+    """What one logged step reports."""
+
+    step: int
+    steps: int
+    loss: float
+    grad_norm: float
+    lr_policy: float
+    samples_per_s: float
+    val_loss: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class TrainResult:
+    """Where the run lies and how it ended."""
+
+    run: Path
+    checkpoint: Path
+    steps: int
+    final_loss: float
+    final_val_loss: float | None
+    parameters: dict[str, int]
+
+
+def open_datasets(
+    data: list[Path], config: TrainConfig, *, stats: NormStats | None = None
+) -> tuple[WindowDataset, WindowDataset | None]:
+    """The training and validation splits of ``data`` (statistics from the training split)."""
+    common: dict[str, Any] = dict(
+        sensors=config.model_config().model_sensors,
+        config=config.window_config(),
+        val_fraction=config.val_fraction,
+        seed=config.seed,
+    )
+    train_ds = WindowDataset(data, split="train", stats=stats, **common)
+    val_ds = None
+    if config.val_fraction > 0:
+        val_ds = WindowDataset(data, split="val", stats=train_ds.stats, **common)
+    return train_ds, val_ds
+
+
+def validation_loss(
+    model: nn.Module, ds: WindowDataset, config: TrainConfig, device: torch.device
+) -> float:
+    """Mean loss over ``val_batches`` fixed batches of the validation split (same every time)."""
+    policy = unwrap(model)
+    policy.eval()
+    sampler = StepBatchSampler(
+        n=len(ds),
+        batch_size=min(config.batch_size, len(ds)),
+        seed=config.seed + 1,
+        start=0,
+        steps=config.val_batches,
+    )
+    losses = []
+    with torch.no_grad():
+        for i, idx in enumerate(sampler):
+            batch = to_model_batch(ds.batch(idx), device)
+            losses.append(float(policy.loss(batch, generator=step_generator(config.seed, i, 1))))
+    policy.train()
+    return float(np.mean(losses))
+
+
+def _run_meta(config: TrainConfig, train_ds: WindowDataset) -> dict[str, Any]:
+    """What every checkpoint of the run records besides the weights."""
+    mcfg = config.model_config()
+    return {
+        "train_config": config.to_dict(),
+        "model_config": mcfg.to_dict(),
+        "sensors": list(mcfg.sensors),
+        "stats": train_ds.stats.to_dict(),
+        "data": {
+            "episodes": [str(p) for p in train_ds.episodes],
+            "fingerprint": train_ds.fingerprint(),
+        },
+        "windows": train_ds.describe(),
+    }
+
+
+def _batches(
+    ds: WindowDataset, config: TrainConfig, start: int, env: Dist
+) -> torch.utils.data.DataLoader[Any]:
+    """This rank's shard of the global batch of every step from ``start`` on."""
+    sampler = StepBatchSampler(
+        n=len(ds),
+        batch_size=config.batch_size,
+        seed=config.seed,
+        start=start,
+        steps=config.steps,
+        rank=env.rank,
+        world=env.world,
+    )
+    loader = torch.utils.data.DataLoader(
+        ds, batch_sampler=sampler, num_workers=config.num_workers, persistent_workers=False
+    )
+    return loader
+
+
+def _optimizer_step(
+    model: nn.Module,
+    opt: torch.optim.Optimizer,
+    batch: Mapping[str, torch.Tensor],
+    config: TrainConfig,
+    step: int,
+    env: Dist,
+) -> tuple[float, float]:
+    """One optimiser step of the recipe; returns (loss, gradient norm before clipping)."""
+    set_lr(opt, config, step)
+    loss = policy_loss(model, batch, config, step, env)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    grad = float(nn.utils.clip_grad_norm_(unwrap(model).parameters(), config.grad_clip))
+    opt.step()
+    return float(loss.detach()), grad
+
+
+class _Log:
+    """``metrics.jsonl`` and TensorBoard of rank 0 (nothing on other ranks)."""
+
+    def __init__(self, out: Path, env: Dist) -> None:
+        self.file = open(out / METRICS_FILE, "a") if env.main else None  # noqa: SIM115
+        self.board = _tensorboard(out) if env.main else None
+
+    def write(self, record: Mapping[str, Any]) -> None:
+        if self.file is not None:
+            self.file.write(json.dumps(record) + "\n")
+            self.file.flush()
+        if self.board is not None:
+            for key, value in record.items():
+                if key != "step":
+                    self.board.add_scalar(f"train/{key}", value, record["step"])
+
+    def close(self) -> None:
+        if self.file is not None:
+            self.file.close()
+        if self.board is not None:
+            self.board.close()
+
+
+def train(
+    data: list[Path],
+    out: Path,
+    config: TrainConfig,
+    *,
+    resume: bool = False,
+    force: bool = False,
+    device: str = "cpu",
+    on_step: Callable[[StepMetrics], None] | None = None,
+) -> TrainResult:
+    """Train a policy on the episodes in ``data`` into the run folder ``out``."""
+    env = Dist.from_env()
+    dev = env.device(device)
+    env.init(dev)
+    check_run(out, config, resume=resume, force=force)
+    mcfg = config.model_config()
+    ckpt = load_checkpoint(out) if resume and latest_checkpoint(out) else None
+    stats = NormStats.from_dict(ckpt.meta["stats"]) if ckpt else None
+    train_ds, val_ds = open_datasets(data, config, stats=stats)
+    meta = _run_meta(config, train_ds)
+    if ckpt is not None and ckpt.meta["data"]["fingerprint"] != meta["data"]["fingerprint"]:
+        raise UsageError(
+            "--resume with other data than the run was trained on",
+            path=out,
+            hint="resume with the same episode files, or start a new run",
+        )
+    if env.main:
+        begin_run(out, config, resume=resume)
+        train_ds.stats.save(out / STATS_FILE)
+    env.barrier()
+    torch.manual_seed(config.seed)
+    policy = build_model(mcfg).to(dev)
+    opt = make_optimizer(policy, config)
+    start = 0
+    if ckpt is not None:
+        _check_compatible(ckpt.meta, mcfg, out)
+        policy.load_state_dict(ckpt.model, strict=True)
+        optimizer_from_tensors(opt, ckpt.optimizer, ckpt.meta["optimizer"])
+        start = ckpt.step
+    model = wrap(policy, env, dev)
+    log = _Log(out, env)
+    loss_v, val_v, last_ckpt = float("nan"), None, latest_checkpoint(out)
+    tick = time.perf_counter()
+    try:
+        batches = _batches(train_ds, config, start, env)
+        for step, batch in zip(range(start, config.steps), batches, strict=True):
+            loss_v, grad = _optimizer_step(
+                model, opt, to_model_batch(batch, dev), config, step, env
+            )
+            now, done = time.perf_counter(), step + 1
+            record: dict[str, Any] = {
+                "step": done,
+                "loss": loss_v,
+                "grad_norm": grad,
+                "lr_policy": opt.param_groups[1]["lr"],
+                "lr_encoder": opt.param_groups[0]["lr"],
+                "samples_per_s": config.batch_size / max(now - tick, 1e-9),
+            }
+            tick = now
+            if val_ds is not None and _due(done, config.val_every, config.steps):
+                record["val_loss"] = val_v = validation_loss(model, val_ds, config, dev)
+            log.write(record)
+            if env.main and _due(done, config.checkpoint_every, config.steps):
+                tensors, scalars = optimizer_to_tensors(opt)
+                last_ckpt = save_checkpoint(
+                    out,
+                    step=done,
+                    model=policy.state_dict(),
+                    optimizer=tensors,
+                    meta={**meta, "optimizer": scalars, "loss": loss_v, "val_loss": val_v},
+                    keep=config.keep_checkpoints,
+                )
+            if on_step is not None and env.main:
+                on_step(
+                    StepMetrics(
+                        done,
+                        config.steps,
+                        loss_v,
+                        grad,
+                        record["lr_policy"],
+                        record["samples_per_s"],
+                        record.get("val_loss"),
+                    )
+                )
+    finally:
+        log.close()
+    if env.world > 1:
+        env.barrier()  # rank 0 has written the final checkpoint
+        last_ckpt = latest_checkpoint(out)
+    if last_ckpt is None:
+        raise CheckpointError("run ended without a checkpoint", path=out)
+    return TrainResult(out, last_ckpt, config.steps, loss_v, val_v, policy.count_parameters())
+
+
+def _due(done: int, every: int, steps: int) -> bool:
+    """Whether a periodic action (every ``every`` steps, 0 = never) and the last step is due."""
+    return bool(every and done % every == 0) or done == steps
+
+
+def _tensorboard(out: Path) -> Any:
+    """A TensorBoard writer into ``out/tensorboard`` when the tensorboard package is installed."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # optional: metrics.jsonl always has everything
+        return None
+    return SummaryWriter(log_dir=str(out / "tensorboard"))
+
+
+def _check_compatible(meta: Mapping[str, Any], mcfg: ModelConfig, path: Path) -> None:
+    saved = model_config_from_json(meta["model_config"])
+    if saved != mcfg:
+        raise CheckpointError(
+            f"checkpoint is for {saved.label()}, this run trains {mcfg.label()}", path=path
+        )

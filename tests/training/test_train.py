@@ -1,0 +1,220 @@
+"""Training runs: exact resume, safe checkpoints, refusals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from mitas_data.errors import CheckpointError, ConfigError, UsageError
+from mitas_data.training.checkpoint import latest_checkpoint, load_checkpoint
+from mitas_data.training.config import TrainConfig
+from mitas_data.training.loop import train
+from tests.episode.conftest import write_synthetic
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("episodes")
+    for i in range(3):
+        write_synthetic(root / f"ep{i}.mcap", duration_s=2.0, seed=i)
+    return root
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MITAS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+CFG = TrainConfig(
+    steps=4, batch_size=4, val_every=2, checkpoint_every=2, val_fraction=0.34, warmup_steps=1
+)
+
+
+def losses(run: Path) -> list[float]:
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    return [r["loss"] for r in rows]
+
+
+class StopError(Exception):
+    pass
+
+
+def test_resume_equals_uninterrupted(tmp_path: Path, data: Path) -> None:
+    whole = train([data], tmp_path / "whole", CFG)
+
+    def stop_at_2(m) -> None:  # type: ignore[no-untyped-def]
+        if m.step == 2:
+            raise StopError
+
+    with pytest.raises(StopError):
+        train([data], tmp_path / "cut", CFG, on_step=stop_at_2)
+    assert load_checkpoint(tmp_path / "cut").step == 2
+    resumed = train([data], tmp_path / "cut", CFG, resume=True)
+    assert losses(tmp_path / "cut") == losses(tmp_path / "whole")
+    a = load_checkpoint(whole.checkpoint).model
+    b = load_checkpoint(resumed.checkpoint).model
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_checkpoint_holds_config_stats_and_fingerprint(tmp_path: Path, data: Path) -> None:
+    r = train([data], tmp_path / "run", CFG)
+    ck = load_checkpoint(tmp_path / "run")
+    assert ck.step == 4 and ck.path == r.checkpoint
+    assert ck.meta["sensors"] == ["wrist", "gelsight", "evetac"]
+    assert set(ck.meta["stats"]["action"]) == {"min", "max", "mean", "std"}
+    assert len(ck.meta["data"]["fingerprint"]) == 20
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["steps"] == 4
+
+
+def test_run_folder_is_never_clobbered(tmp_path: Path, data: Path) -> None:
+    train([data], tmp_path / "run", CFG)
+    with pytest.raises(UsageError, match="already holds a run"):
+        train([data], tmp_path / "run", CFG)
+    with pytest.raises(UsageError, match="other options"):
+        train(
+            [data],
+            tmp_path / "run",
+            TrainConfig(**{**CFG.to_dict(), "steps": 5, "betas": (0.95, 0.999)}),
+            resume=True,
+        )
+    with pytest.raises(UsageError, match="nothing to resume"):
+        train([data], tmp_path / "fresh", CFG, resume=True)
+
+
+def test_interrupted_save_leaves_previous_checkpoint(tmp_path: Path, data: Path) -> None:
+    train([data], tmp_path / "run", CFG)
+    root = tmp_path / "run" / "checkpoints"
+    good = latest_checkpoint(tmp_path / "run")
+    half = root / ".step_00000006.tmp"  # what a kill during the next save leaves
+    half.mkdir()
+    (half / "model.safetensors").write_bytes(b"\x00" * 10)
+    assert latest_checkpoint(tmp_path / "run") == good
+    assert load_checkpoint(tmp_path / "run").step == 4
+
+
+def test_corrupt_and_foreign_checkpoints_are_refused(tmp_path: Path, data: Path) -> None:
+    train([data], tmp_path / "run", CFG)
+    ck = latest_checkpoint(tmp_path / "run")
+    assert ck is not None
+    (ck / "model.safetensors").write_bytes(b"\x80\x04 not safetensors")  # a pickle header
+    with pytest.raises(CheckpointError, match=r"corrupt model\.safetensors"):
+        load_checkpoint(ck)
+    (ck / "meta.json").write_text(json.dumps({"format": "something-else"}))
+    with pytest.raises(CheckpointError, match="foreign"):
+        load_checkpoint(ck)
+    (ck / "meta.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match=r"corrupt meta\.json"):
+        load_checkpoint(ck)
+
+
+def test_resume_with_another_sensor_set_is_refused(tmp_path: Path, data: Path) -> None:
+    train([data], tmp_path / "run", CFG)
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    cfg["sensors"] = "V+G"
+    (tmp_path / "run" / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="mitas V\\+G\\+E"):
+        train([data], tmp_path / "run", TrainConfig.from_dict(cfg), resume=True)
+
+
+def test_bad_options_name_the_field() -> None:
+    with pytest.raises(ConfigError, match="batch_size"):
+        TrainConfig(batch_size=0)
+    with pytest.raises(ConfigError, match="unknown training option"):
+        TrainConfig.from_dict({"stepz": 3})
+
+
+def test_optimiser_groups_follow_the_paper() -> None:
+    from mitas_data.model import build_model
+    from mitas_data.training.loop import lr_factor, make_optimizer
+
+    cfg = TrainConfig()  # paper recipe defaults
+    policy = build_model(cfg.model_config())
+    opt = make_optimizer(policy, cfg)
+    enc, head = opt.param_groups
+    assert (enc["name"], enc["lr"], head["name"], head["lr"]) == ("encoder", 1e-5, "head", 1e-4)
+    assert enc["betas"] == head["betas"] == (0.95, 0.999)
+    assert enc["weight_decay"] == head["weight_decay"] == 1e-6
+    n_enc = sum(p.numel() for p in enc["params"])
+    n_head = sum(p.numel() for p in head["params"])
+    assert (n_enc, n_head) == (
+        policy.count_parameters()["perception"],
+        policy.count_parameters()["head"],
+    )
+    assert cfg.grad_clip == 1.0 and cfg.batch_size == 64
+    # warm-up then cosine to zero
+    assert lr_factor(0, steps=100, warmup=10) == pytest.approx(0.1)
+    assert lr_factor(10, steps=100, warmup=10) == pytest.approx(1.0)
+    assert lr_factor(55, steps=100, warmup=10) == pytest.approx(0.5)
+    assert lr_factor(100, steps=100, warmup=10) == pytest.approx(0.0)
+
+
+def test_offline_eval_writes_json(tmp_path: Path, data: Path) -> None:
+    from mitas_data.evaluation.offline import evaluate_offline
+
+    train([data], tmp_path / "run", CFG)
+    out = tmp_path / "run" / "eval.json"
+    m = evaluate_offline(tmp_path / "run", [data], out=out, batch_size=16)
+    saved = json.loads(out.read_text())
+    assert saved["windows"] == m.windows > 0 and saved["episodes"] == 3
+    assert set(saved["mse_normalised"]) == {"dx", "dy", "dz", "dyaw"}
+    assert saved["per_task"]["synthetic"]["windows"] == m.windows
+    # physical MSE = normalised MSE scaled by ((max - min) / 2)² per dimension
+    stats = load_checkpoint(tmp_path / "run").meta["stats"]["action"]
+    for i, d in enumerate(("dx", "dy", "dz", "dyaw")):
+        half = (stats["max"][i] - stats["min"][i]) / 2
+        assert saved["mse_physical"][d] == pytest.approx(
+            saved["mse_normalised"][d] * half**2, rel=1e-3
+        )
+
+
+def test_closed_loop_rollouts_are_valid_episodes(tmp_path: Path, data: Path) -> None:
+    from mitas_data.episode import EpisodeReader
+    from mitas_data.episode.validate import validate_episode
+    from mitas_data.evaluation.closed_loop import evaluate_sim
+
+    train([data], tmp_path / "run", CFG)
+    res = evaluate_sim(tmp_path / "run", episodes=2, out=tmp_path / "sim", max_steps=12, seed=3)
+    assert res.episodes == 2 and res.successes == 0  # an untrained policy does not insert a key
+    lo, hi = res.ci95
+    assert lo == 0.0 and 0.6 < hi < 0.7  # Wilson interval of 0/2
+    saved = json.loads((tmp_path / "sim" / "eval_sim.json").read_text())
+    assert saved["successes"] == 0 and len(saved["rollouts"]) == 2
+    for r in res.rollouts:
+        assert validate_episode(r.path) == []
+        with EpisodeReader(r.path) as ep:
+            assert ep.info.operator == "policy:run"
+            assert ep.streams["action"].count == r.steps == 12
+            assert ep.success is False
+
+
+def test_resume_with_other_data_is_refused(tmp_path: Path, data: Path) -> None:
+    def stop_at_2(m) -> None:  # type: ignore[no-untyped-def]
+        if m.step == 2:
+            raise StopError
+
+    with pytest.raises(StopError):
+        train([data], tmp_path / "run", CFG, on_step=stop_at_2)
+    other = tmp_path / "other"
+    for i in range(3):
+        write_synthetic(other / f"ep{i}.mcap", duration_s=2.0, seed=10 + i)
+    with pytest.raises(UsageError, match="other data"):
+        train([other], tmp_path / "run", CFG, resume=True)
+    assert load_checkpoint(tmp_path / "run").step == 2  # nothing overwritten
+
+
+def test_tensorboard_events_when_installed(tmp_path: Path, data: Path) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    train([data], tmp_path / "run", CFG)
+    acc = EventAccumulator(str(tmp_path / "run" / "tensorboard"))
+    acc.Reload()
+    assert [e.step for e in acc.Scalars("train/loss")] == [1, 2, 3, 4]
+    assert [e.step for e in acc.Scalars("train/val_loss")] == [2, 4]
+    jsonl = [
+        json.loads(x)["loss"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    ]
+    assert [e.value for e in acc.Scalars("train/loss")] == pytest.approx(jsonl, rel=1e-6)
