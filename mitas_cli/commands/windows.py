@@ -25,7 +25,6 @@ def windows(
     ] = "events",
     window_ms: Annotated[float, typer.Option(help="Observation window length, ms.")] = 60.0,
     horizon: Annotated[int, typer.Option(help="Action chunk length H.")] = 16,
-    n_obs: Annotated[int, typer.Option(help="Observation history, control steps.")] = 1,
     event_scale: Annotated[
         float, typer.Option(help="Value of one event in a stacked frame.")
     ] = WindowConfig().event_scale,
@@ -49,7 +48,6 @@ def windows(
     config = WindowConfig(
         window_ns=round(window_ms * 1e6),
         horizon=horizon,
-        n_obs=n_obs,
         event_scale=event_scale,
         evetac_source=evetac_source,  # type: ignore[arg-type]  # checked by WindowConfig
         start_policy=start_policy,  # type: ignore[arg-type]
@@ -89,7 +87,7 @@ def render(report: dict[str, Any]) -> None:
     console.print(
         f"[bold]{report['count']}[/] windows from {len(report['episodes'])} episode(s)  "
         f"sensors [cyan]{'+'.join(p['sensors'])}[/]  window {p['window_ns'] / 1e6:g} ms  "
-        f"H={p['horizon']}  n_obs={p['n_obs']}  evetac from {p['evetac_source']}  "
+        f"H={p['horizon']}  evetac from {p['evetac_source']}  "
         f"start policy {p['start_policy']}",
         highlight=False,
     )

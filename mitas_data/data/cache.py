@@ -28,12 +28,17 @@ import numpy as np
 from numpy.lib.format import open_memmap
 from numpy.typing import NDArray
 
-from mitas_data.data.windows import WindowConfig, plan_windows
+from mitas_data.data.windows import (
+    WindowConfig,
+    check_frame_times,
+    first_event_time,
+    plan_windows,
+)
 from mitas_data.episode.reader import EpisodeReader
 from mitas_data.errors import DataError, MissingStreamError
 from mitas_data.functional import resize_frames, signed_event_counts, split_events
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: first_event_ns is the first packet's publish time
 _FINGERPRINT_BYTES = 1 << 20
 _EVENT_GROUP = 32  # observation windows stacked per events read while building
 
@@ -126,6 +131,9 @@ def build_episode(d: Path, path: Path) -> None:
                 k: {"count": v.count, "first_ns": v.first_ns} for k, v in r.streams.items()
             },
             "hw": {k: [v.height, v.width] for k, v in r.sensors.items()},
+            "first_event_ns": (
+                first_event_time(r) if r.has("evetac") and r.streams["evetac"].count else None
+            ),
             "episode_index": r.info.episode_index,
         }
         acts = r.read_actions() if r.has("action") else None
@@ -256,13 +264,14 @@ def prepare_episode(
                 sensor_hw=(int(sensor_hw[0]), int(sensor_hw[1])),
             )
             dirs[s] = cache.entry(key, build)
-            first_event = int(streams["evetac"]["first_ns"])
+            first_event = int(meta["first_event_ns"])
         else:
             count = int(streams[stream]["count"])
             key = f"img-{fp}-{stream}-{hw[0]}x{hw[1]}-v{v}"
             build = partial(build_frames, path=path, stream=stream, hw=hw, count=count)
             dirs[s] = cache.entry(key, build)
             times[s] = np.load(dirs[s] / "times.npy")
+            check_frame_times(times[s], path=path, stream=stream)
     obs_action, history, sample_idx = plan_windows(action_ns, times, first_event, cfg)
     actions = np.load(ep_dir / "actions.npy")
     return PreparedEpisode(path, dirs, action_ns, actions, obs_action, history, sample_idx, fp)

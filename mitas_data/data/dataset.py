@@ -6,9 +6,12 @@ ranges and policies), plus ``episode`` (index into ``dataset.episodes``) and ``t
 
 * Split by episode: files are sorted, permuted with ``np.random.default_rng(seed)``, and the first
   ``round(val_fraction · n)`` (at least one when ``n > 1`` and ``val_fraction > 0``) form ``val``.
-* Statistics (:mod:`mitas_data.data.stats`) cover every episode found (both splits); they are read
-  from ``mitas_stats.json`` beside the data when it matches these episodes and parameters, else
-  computed and written there. Explicit ``stats`` are checked and used as given.
+* Statistics (:mod:`mitas_data.data.stats`) cover the training split only (``split="train"``
+  and ``"val"`` both use the training episodes' statistics; ``"all"`` uses every episode), so
+  held-out episodes never shape the normalisation. They are kept in the cache folder
+  (``<cache_dir>/stats/<fingerprint>.json``, keyed by those episodes and the window parameters)
+  and never written into the data folder; ``stats_path`` names another file. Explicit ``stats``
+  are checked and used as given. A training run stores its own copy (``RUN/stats.json``).
 * Cache (an implementation detail): decoded, resized frames and event counts per episode live in
   ``cache_dir`` (default ``$MITAS_CACHE_DIR`` or ``~/.cache/mitas/windows``), built on first use,
   keyed by a fingerprint of the episode (size, mtime, first and last MiB) and the parameters
@@ -39,7 +42,7 @@ from mitas_data.data.cache import (
     episode_fingerprint,
     prepare_episode,
 )
-from mitas_data.data.stats import STATS_FILE, NormStats, compute_stats
+from mitas_data.data.stats import NormStats, compute_stats
 from mitas_data.data.windows import WindowConfig
 from mitas_data.episode.spec import EVENT_FRAME_NEUTRAL
 from mitas_data.errors import DataError, MissingStreamError
@@ -107,7 +110,7 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         config: window parameters (default :class:`WindowConfig`).
         split, val_fraction, seed: episode split.
         stats: normalisation statistics to use as given (e.g. from a checkpoint).
-        stats_path: where statistics are stored (default ``mitas_stats.json`` in the data folder).
+        stats_path: where statistics are stored (default: in the cache folder, see above).
         cache_dir, cache_max_bytes: the on-disk cache and its bound.
         on_missing: ``"error"`` (default) or ``"skip"`` (with a warning) for episodes lacking a
             selected sensor's stream.
@@ -145,12 +148,15 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
             raise DataError("no usable episodes", hint="check the sensor subset and the files")
         cache.trim()
         self.cache_built = list(cache.built)
-        self.stats = self._stats(prepared, files, stats, stats_path, paths)
-        chosen = set(
-            split_episodes(
-                [e.path for e in prepared], split=split, val_fraction=val_fraction, seed=seed
-            )
+        found = [e.path for e in prepared]
+        basis = set(
+            found
+            if split == "all"
+            else split_episodes(found, split="train", val_fraction=val_fraction, seed=seed)
         )
+        target = Path(stats_path) if stats_path else None
+        self.stats = self._stats([e for e in prepared if e.path in basis], stats, target, cache)
+        chosen = set(split_episodes(found, split=split, val_fraction=val_fraction, seed=seed))
         self._episodes = [e for e in prepared if e.path in chosen]
         self.episodes = [e.path for e in self._episodes]
         self._offsets = np.cumsum([0] + [len(e.obs_action) for e in self._episodes])
@@ -161,17 +167,18 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
     def _stats(
         self,
         eps: list[PreparedEpisode],
-        files: list[Path],
         given: NormStats | None,
-        stats_path: str | os.PathLike[str] | None,
-        paths: Any,
+        stats_path: Path | None,
+        cache: WindowCache,
     ) -> NormStats:
+        """The given statistics (checked), or those of ``eps`` (the training episodes), read
+        from their file when it matches, else computed and stored there."""
         if given is not None:
             given.check(self.sensors)
             return given
         blob = json.dumps([sorted(e.fingerprint for e in eps), self.config.fingerprint()])
         fingerprint = hashlib.sha256(blob.encode()).hexdigest()[:20]
-        target = Path(stats_path) if stats_path else _data_root(paths, files) / STATS_FILE
+        target = stats_path or cache.root / "stats" / f"{fingerprint}.json"
         if target.exists():
             stored = NormStats.load(target)  # malformed files are an error, not a silent redo
             if stored.meta.get("fingerprint") == fingerprint and all(
@@ -410,16 +417,15 @@ def _f32(v: float) -> torch.Tensor:
 
 
 def _empty(shape: tuple[int, ...], dtype: torch.dtype, *, shared: bool) -> torch.Tensor:
-    """An uninitialised tensor, allocated straight in shared memory when ``shared``."""
+    """An uninitialised tensor, allocated straight in shared memory when ``shared``.
+
+    This uses ``TypedStorage._new_shared``, a private torch API (the one ``default_collate``
+    itself uses). The public ``torch.empty(...).share_memory_()`` allocates and then copies
+    into shared memory: measured 1.3-1.6x the allocation time for a batch of 64 full-size
+    windows (wrist 102 vs 69 ms, float Evetac 337 vs 211 ms, int8 Evetac 68 vs 51 ms, 2-core
+    CPU, load ~3), so the private call stays."""
     if not shared:
         return torch.empty(shape, dtype=dtype)
     elem = torch.empty(0, dtype=dtype)
     storage = elem._typed_storage()._new_shared(int(np.prod(shape)), device=elem.device)
     return elem.new(storage).resize_(*shape)
-
-
-def _data_root(paths: Any, files: list[Path]) -> Path:
-    items = [paths] if isinstance(paths, str | os.PathLike) else list(paths)
-    if len(items) == 1 and Path(items[0]).is_dir():
-        return Path(items[0])
-    return Path(os.path.commonpath([str(f.parent) for f in files]))

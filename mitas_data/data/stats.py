@@ -1,8 +1,9 @@
 """Normalisation statistics of a dataset: actions per dimension, images per channel.
 
-Stored as JSON beside the data (``mitas_stats.json`` in the dataset folder) and meant to be
-copied into every checkpoint. Loading is strict: missing or unknown keys, wrong shapes or
-non-finite values raise :class:`~mitas_data.errors.StatsMismatchError`, never a silent no-op.
+Computed on a training split, stored as JSON (in the window cache, and ``stats.json`` in every
+training run) and copied into every checkpoint. Loading is strict: missing or unknown keys,
+wrong shapes or non-finite values raise :class:`~mitas_data.errors.StatsMismatchError`, never a
+silent no-op.
 
 Layout::
 
@@ -33,7 +34,6 @@ from numpy.typing import ArrayLike, NDArray
 from mitas_data.errors import StatsMismatchError
 
 STATS_FORMAT = "mitas.stats/1"
-STATS_FILE = "mitas_stats.json"
 #: Channels per image key, as the model sees them.
 IMAGE_CHANNELS: dict[str, int] = {"wrist": 3, "gelsight": 3, "evetac": 1}
 ACTION_DIM = 4

@@ -20,7 +20,8 @@ sample time before a stream's first frame takes that first frame, event bins bef
 event packet are empty (0), and history steps before the first action repeat the first
 observation. ``"drop"`` keeps only the steps whose whole history lies inside every selected
 stream. With ``n_obs > 1`` each sensor key gets a leading history axis ``[n_obs, ...]`` (oldest
-first); with ``n_obs = 1`` it has none.
+first); with ``n_obs = 1`` it has none. The MiTaS models and ``mitas train`` take one step
+(``TrainConfig`` refuses ``n_obs > 1``); the history axis is for models of your own.
 """
 
 from __future__ import annotations
@@ -158,7 +159,7 @@ class EpisodeIndex:
         sample_idx: per image sensor, frame index per history step and sample,
             int64 ``[N, n_obs, n_frames]``.
         event_hw: Evetac sensor (height, width) when events are used, else None.
-        first_event_ns: first event packet time when events are used, else None.
+        first_event_ns: first event packet's publish time when events are used, else None.
     """
 
     path: Path
@@ -189,6 +190,29 @@ def require_streams(reader: EpisodeReader, config: WindowConfig, sensors: Sequen
                 stream=stream,
                 hint=("drop this sensor from the subset " + (hint or "")).strip(),
             )
+
+
+def check_frame_times(times: NDArray[np.int64], *, path: Path, stream: str) -> None:
+    """Refuse a stream whose sorted frame publish times repeat: which frame a window samples
+    would be ambiguous. Raises :class:`DataError` naming file, stream and time."""
+    same = np.flatnonzero(np.diff(times) == 0)
+    if len(same):
+        t = int(times[same[0]])
+        raise DataError(
+            f"frames share a publish time ({len(same)} repeated, the first at {t} ns)",
+            path=path,
+            stream=stream,
+            time_ns=t,
+            hint="run mitas validate on the file; each frame needs its own sensor time",
+        )
+
+
+def first_event_time(reader: EpisodeReader) -> int:
+    """Publish (sensor) time of the first Evetac packet, ns: the clock of the observation times
+    (action publish times), whatever the packets' log (receive) lag."""
+    for msg in reader.iter_messages("evetac"):
+        return int(msg.publish_time)
+    raise MissingStreamError("no Evetac packet", path=reader.path, stream="evetac")
 
 
 def plan_windows(
@@ -251,6 +275,7 @@ def index_episode(
         order = np.argsort(np.asarray(pub, np.int64), kind="stable")
         frame_ns[stream] = np.asarray(pub, np.int64)[order]
         frame_log[stream] = np.asarray(log, np.int64)[order]
+        check_frame_times(frame_ns[stream], path=reader.path, stream=stream)
     event_hw: tuple[int, int] | None = None
     first_event: int | None = None
     if "evetac" in sensors and config.evetac_source == "events":
@@ -260,7 +285,7 @@ def index_episode(
                 "evetac sensor resolution is not recorded", path=reader.path, stream="evetac"
             )
         event_hw = (int(info.height), int(info.width))
-        first_event = int(reader.streams["evetac"].first_ns)
+        first_event = first_event_time(reader)
 
     obs_action, history, sample_idx = plan_windows(
         action_ns,

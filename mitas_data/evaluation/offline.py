@@ -25,6 +25,7 @@ from mitas_data.functional import minmax_unnormalize
 from mitas_data.training.sampling import step_generator
 
 DIMS = ("dx", "dy", "dz", "dyaw")
+_SALT_EVAL = 7  # step_generator salt of the evaluation noise
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +53,17 @@ def _mse(err: np.ndarray, mask: np.ndarray) -> dict[str, float]:
     m = mask[..., None].astype(np.float64)
     per_dim = (err * m).sum(axis=(0, 1)) / max(m.sum(), 1.0)
     return {d: float(v) for d, v in zip(DIMS, per_dim, strict=True)}
+
+
+def window_noise(seed: int, rows: range, *, horizon: int, action_dim: int) -> torch.Tensor:
+    """The initial flow noise x0 (len(rows), H, d_a) of windows ``rows``: a pure function of
+    (seed, window index), so the metrics do not depend on the batch size."""
+    return torch.stack(
+        [
+            torch.randn(horizon, action_dim, generator=step_generator(seed, i, _SALT_EVAL))
+            for i in rows
+        ]
+    )
 
 
 def evaluate_offline(
@@ -82,11 +94,13 @@ def evaluate_offline(
     task_of: list[str] = []
     n = len(ds)
     dev = torch.device(device)
+    cfg = loaded.policy.config
     for b0 in range(0, n, batch_size):
-        items = [ds[i] for i in range(b0, min(n, b0 + batch_size))]
-        batch = torch.utils.data.default_collate(items)
+        rows = range(b0, min(n, b0 + batch_size))
+        batch = ds.batch(list(rows))
         obs = to_model_batch(batch, dev)
-        pred = loaded.policy.sample(obs, steps=steps, generator=step_generator(seed, b0, 7))
+        noise = window_noise(seed, rows, horizon=cfg.horizon, action_dim=cfg.action_dim)
+        pred = loaded.policy.sample(obs, steps=steps, noise=noise.to(dev))
         p = pred.cpu().numpy().astype(np.float64)
         y = batch["action"].numpy().astype(np.float64)
         errs_n.append((p - y) ** 2)

@@ -211,7 +211,11 @@ class DiTHead(nn.Module):
         """The weights laid out for inference (:class:`InferenceWeights`; no gradient flows
         through them). Kept between calls and rebuilt whenever a parameter changes (an optimizer
         step, ``load_state_dict``, a move to another device), detected by each parameter's
-        storage and version counter."""
+        storage and version counter.
+
+        ``Tensor._version`` is a private torch API; there is no public version counter, and
+        the public alternatives (load-state-dict and optimizer-step hooks) miss in-place edits
+        such as ``p.add_(...)`` under ``no_grad``, which would leave stale weights here."""
         key = tuple((p.data_ptr(), p._version) for p in self.parameters())
         if self._inference is None or self._inference[0] != key:
             blocks = self._blocks()

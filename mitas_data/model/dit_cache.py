@@ -19,7 +19,9 @@ the reference computation rearranged for batch-1 CPU latency:
 
 :func:`velocity_step` is plain Python that TorchScript compiles (:func:`compiled_step`), which
 removes the interpreter's per-operation overhead: ~50 tensor operations per block and Euler step,
-about 10 ms of the paper head's 10 steps on that CPU.
+about 10 ms of the paper head's 10 steps on that CPU (2 threads, quiet), and 20 ms of a whole
+V+G+E plan with 1 thread under load ~3.4 (397 against 417 ms eager, same process, interleaved),
+so TorchScript stays although it is deprecated.
 Where TorchScript is unavailable the same function runs eagerly.
 """
 

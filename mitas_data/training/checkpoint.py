@@ -4,11 +4,23 @@ A run folder holds::
 
     RUN/config.json                      the resolved training configuration
     RUN/checkpoints/step_00001000/       one checkpoint:
-        model.safetensors                  model weights
-        optimizer.safetensors              optimiser moments, RNG states (tensors)
-        meta.json                          format tag, step, model config, sensors, normalisation
-                                           statistics, data fingerprint, optimiser scalars
+        model.safetensors                  model weights (the whole model: a co-trained one keeps
+                                           its Evetac branch), float32, contiguous, on the CPU
+        optimizer.safetensors              the optimiser's tensor state: Adam's ``exp_avg``,
+                                           ``exp_avg_sq`` and ``step`` per parameter, as
+                                           ``state.<param id>.<key>``
+        meta.json                          JSON: ``format`` ("mitas-checkpoint"),
+                                           ``format_version``, ``step``; ``train_config`` and
+                                           ``model_config`` (resolved); ``sensors`` (deployed);
+                                           ``stats`` (normalisation of the training split);
+                                           ``data`` (training episode paths and the content
+                                           fingerprint ``--resume`` checks); ``windows`` (window
+                                           parameters, counts, shapes); ``optimizer`` (param
+                                           groups and non-tensor state); ``loss``, ``val_loss``
     RUN/checkpoints/LATEST               name of the newest complete checkpoint
+
+No random-number-generator state is saved: every draw of a run is a pure function of its seed
+and step (:mod:`mitas_data.training.sampling`), so a resumed run continues exactly without one.
 
 A checkpoint folder is written under a temporary name, fsynced and renamed; ``LATEST`` is then
 replaced atomically. A kill at any moment therefore leaves the previous checkpoint intact and

@@ -60,7 +60,12 @@ class TrainConfig:
             raise ConfigError(f"must be 'tiny' or 'paper', got {self.preset!r}", field="preset")
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
         self.model_config()  # validates model, sensors and co-training
-        self.window_config()
+        if self.window_config().n_obs != 1:
+            raise ConfigError(
+                "the models take one observation step (n_obs = 1); the paper's history of 4 "
+                "steps is not built",
+                field="window.n_obs",
+            )
 
     def model_config(self) -> ModelConfig:
         """The architecture this run trains."""

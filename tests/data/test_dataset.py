@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from mitas_data.data.dataset import WindowDataset, find_episodes, split_episodes, to_model_inputs
-from mitas_data.data.stats import STATS_FILE, NormStats
+from mitas_data.data.stats import NormStats
 from mitas_data.data.windows import WindowConfig, cut_windows, index_episode
 from mitas_data.episode import EpisodeReader
 from mitas_data.errors import DataError, MissingStreamError, StatsMismatchError
@@ -148,13 +148,13 @@ def test_cache_is_bounded(tmp_path: Path):
     small = WindowConfig(wrist_hw=(32, 32))
     WindowDataset(root, sensors="V", config=small, cache_dir=cdir, cache_max_bytes=size // 2)
     names = sorted(p.name.split("-")[0] for p in cdir.iterdir())
-    assert names == ["ep", "img"]
+    assert names == ["ep", "img", "stats"]  # statistics (a few kB) are not trimmed
     assert "32x32" in next(p.name for p in cdir.iterdir() if p.name.startswith("img"))
     # entries in use are never removed; a bound they exceed is reported
     with pytest.warns(UserWarning, match="over its bound"):
         ds = WindowDataset(root, sensors="V", cache_dir=cdir, cache_max_bytes=1)
     assert ds[0]["wrist"].shape == (6, 128, 128)
-    assert sorted(p.name.split("-")[0] for p in cdir.iterdir()) == ["ep", "img"]
+    assert sorted(p.name.split("-")[0] for p in cdir.iterdir()) == ["ep", "img", "stats"]
 
 
 def test_two_concurrent_builders(tmp_path: Path):
@@ -175,9 +175,13 @@ def test_two_concurrent_builders(tmp_path: Path):
         assert torch.equal(ds[i]["wrist"], ref[i]["wrist"])
 
 
-def test_stats_stored_beside_data_and_checked(data: Path, cache: Path, tmp_path: Path):
+def test_stats_stored_in_the_cache_and_checked(data: Path, cache: Path, tmp_path: Path):
+    before = sorted(p.name for p in data.iterdir())
     ds = WindowDataset(data, sensors="V+G+E", cache_dir=cache)
-    stored = NormStats.load(data / STATS_FILE)
+    assert sorted(p.name for p in data.iterdir()) == before  # nothing written into the data
+    fingerprint = ds.stats.meta["fingerprint"]
+    stored = NormStats.load(cache / "stats" / f"{fingerprint}.json")
+    assert stored.to_dict() == ds.stats.to_dict() and stored.meta["episodes"] == 4
     np.testing.assert_array_equal(stored.action.max, ds.stats.action.max)
     acts = np.concatenate([index_episode(EpisodeReader(p), ds.config, ("wrist",)).actions
                            for p in ds.episodes])  # fmt: skip
@@ -199,6 +203,25 @@ def test_stats_stored_beside_data_and_checked(data: Path, cache: Path, tmp_path:
     with pytest.raises(StatsMismatchError, match="evetac"):
         WindowDataset(data, sensors="V+G+E", cache_dir=cache, stats=vg)
     assert WindowDataset(data, sensors="V+G", cache_dir=cache, stats=vg).stats is vg
+
+
+def test_stats_cover_the_training_split_only(data: Path, cache: Path):
+    common = dict(sensors="V", cache_dir=cache, val_fraction=0.25, seed=3)
+    train = WindowDataset(data, split="train", **common)
+    val = WindowDataset(data, split="val", **common)
+    assert not set(train.episodes) & set(val.episodes) and len(val.episodes) == 1
+    acts = [index_episode(EpisodeReader(p), train.config, ("wrist",)).actions
+            for p in train.episodes]  # fmt: skip
+    held = index_episode(EpisodeReader(val.episodes[0]), train.config, ("wrist",)).actions
+    both = np.concatenate([*acts, held])
+    # the held-out episode changes the statistics, so the check below can fail
+    assert not np.allclose(both.std(axis=0), np.concatenate(acts).std(axis=0), rtol=1e-3)
+    for ds in (train, val):  # both splits normalise with the training episodes' statistics
+        assert ds.stats.meta["episodes"] == 3
+        np.testing.assert_allclose(ds.stats.action.min, np.concatenate(acts).min(axis=0), rtol=1e-6)
+        np.testing.assert_allclose(ds.stats.action.std, np.concatenate(acts).std(axis=0), rtol=1e-4)
+    every = WindowDataset(data, split="all", **common)
+    np.testing.assert_allclose(every.stats.action.std, both.std(axis=0), rtol=1e-4)
 
 
 def test_missing_sensor_error_or_skip(tmp_path: Path):

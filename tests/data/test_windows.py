@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -282,3 +283,55 @@ def test_windowing_modules_do_not_import_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
                          env={"PYTHONPATH": str(root)}, check=True)  # fmt: skip
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_repeated_frame_times_are_one_clear_error(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from mitas_data.data.dataset import WindowDataset
+    from mitas_data.errors import DataError
+    from tests.episode.conftest import rewrite
+
+    ep = write_episode(tmp_path / "src.mcap", seed=4)
+    stamps = ep.frame_ns["gelsight"]
+
+    def repeat(stream: str, msg: Any) -> Any:  # GelSight frame 5 stamped like frame 4
+        if stream == "gelsight" and msg.publish_time == int(stamps[5]):
+            return replace(msg, publish_time=int(stamps[4]))
+        return msg
+
+    (tmp_path / "bad").mkdir()
+    bad = rewrite(ep.path, tmp_path / "bad" / "dup.mcap", message=repeat)
+    with EpisodeReader(bad) as r, pytest.raises(DataError) as err:
+        index_episode(r, WindowConfig(), ("wrist", "gelsight"))
+    assert (err.value.path, err.value.stream, err.value.time_ns) == (bad, "gelsight", stamps[4])
+    with pytest.raises(DataError, match="share a publish time") as err:
+        WindowDataset(bad.parent, sensors="V+G", cache_dir=tmp_path / "cache")
+    assert err.value.stream == "gelsight" and err.value.path == bad
+
+
+def test_window_plan_uses_sensor_time_whatever_the_event_log_lag(tmp_path: Path) -> None:
+    """Real rigs log (receive) packets later than their own time: the first-event bound of
+    ``start_policy="drop"`` is on the sensor clock, like the observation times."""
+    from dataclasses import replace
+
+    from mitas_data.data.cache import WindowCache, prepare_episode
+    from tests.episode.conftest import rewrite
+
+    ep = write_episode(tmp_path / "src.mcap", seed=6, start_ms={"evetac": 5})
+    lag = 70 * MS
+
+    def late(stream: str, msg: Any) -> Any:
+        return replace(msg, log_time=msg.log_time + lag) if stream == "evetac" else msg
+
+    lagged = rewrite(ep.path, tmp_path / "lagged.mcap", message=late)
+    cfg = WindowConfig(start_policy="drop")
+    sensors = parse_sensors("V+G+E")
+    with EpisodeReader(ep.path) as a, EpisodeReader(lagged) as b:
+        assert b.streams["evetac"].first_ns == a.streams["evetac"].first_ns + lag
+        want, got = index_episode(a, cfg, sensors), index_episode(b, cfg, sensors)
+    np.testing.assert_array_equal(got.obs_ns, want.obs_ns)
+    assert got.first_event_ns == T0 + 5 * MS
+    cache = WindowCache(tmp_path / "cache", 2**40)
+    prepared = prepare_episode(cache, lagged, cfg, sensors)
+    np.testing.assert_array_equal(prepared.obs_action, want.obs_action)

@@ -9,7 +9,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from mitas_data.training.loop import train
-from tests.training.test_ddp import CFG
+from tests.training.test_ddp import config
 
 if __name__ == "__main__":
-    train([Path(sys.argv[1])], Path(sys.argv[2]), CFG)
+    train([Path(sys.argv[1])], Path(sys.argv[2]), config(sys.argv[3]))

@@ -1,4 +1,5 @@
-"""Two DDP processes (gloo, CPU) train the same weights as one process on the same global batch."""
+"""Two DDP processes (gloo, CPU) train the same weights as one process on the same global batch,
+with and without co-training."""
 
 from __future__ import annotations
 
@@ -29,14 +30,25 @@ CFG = TrainConfig(
 )
 
 
+COTRAIN = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "sensors": "V+G", "cotrain": True})
+
+
+def config(name: str) -> TrainConfig:
+    return {"plain": CFG, "cotrain": COTRAIN}[name]
+
+
 @pytest.mark.slow
-def test_two_processes_equal_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("name", ["plain", "cotrain"])
+def test_two_processes_equal_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str
+) -> None:
+    cfg = config(name)
     cache = tmp_path / "cache"
     monkeypatch.setenv("MITAS_CACHE_DIR", str(cache))
     data = tmp_path / "episodes"
     for i in range(3):  # 2 train episodes + 1 validation episode (validated every 2 steps)
         write_synthetic(data / f"ep{i}.mcap", duration_s=2.0, seed=i)
-    single = train([data], tmp_path / "single", CFG)
+    single = train([data], tmp_path / "single", cfg)
     env = {**os.environ, "MITAS_CACHE_DIR": str(cache), "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
         [
@@ -49,6 +61,7 @@ def test_two_processes_equal_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
             str(ROOT / "tests" / "training" / "ddp_train.py"),
             str(data),
             str(tmp_path / "ddp"),
+            name,
         ],
         env=env,
         capture_output=True,
@@ -68,7 +81,7 @@ def test_two_processes_equal_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     for k in a:
         torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-6, msg=k)
     init = train(
-        [data], tmp_path / "zero", TrainConfig(**{**CFG.to_dict(), "steps": 1, "betas": CFG.betas})
+        [data], tmp_path / "zero", TrainConfig(**{**cfg.to_dict(), "steps": 1, "betas": cfg.betas})
     )
     z = load_checkpoint(init.checkpoint).model
     moved = sum(not torch.equal(z[k], a[k]) for k in a)

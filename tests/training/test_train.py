@@ -169,6 +169,46 @@ def test_offline_eval_writes_json(tmp_path: Path, data: Path) -> None:
         assert saved["mse_physical"][d] == pytest.approx(
             saved["mse_normalised"][d] * half**2, rel=1e-3
         )
+    # the noise is seeded per window: another batch size gives the same figures
+    other = evaluate_offline(tmp_path / "run", [data], batch_size=5)
+    assert other.normalised == pytest.approx(m.normalised, rel=1e-5)
+    assert evaluate_offline(tmp_path / "run", [data], batch_size=5, seed=1).normalised != (
+        pytest.approx(m.normalised, rel=1e-5)
+    )
+
+
+def test_observation_history_is_refused_until_a_model_takes_it() -> None:
+    with pytest.raises(ConfigError, match="n_obs"):
+        TrainConfig(window={"n_obs": 4})
+    assert TrainConfig(window={"n_obs": 1}).window_config().n_obs == 1
+
+
+def test_cotraining_through_train_reaches_both_branches(tmp_path: Path, data: Path) -> None:
+    from mitas_data.evaluation.runs import load_run
+    from mitas_data.model import build_model
+
+    cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "sensors": "V+G", "cotrain": True})
+    result = train([data], tmp_path / "cot", cfg)
+    weights = load_checkpoint(result.checkpoint).model
+    torch.manual_seed(cfg.seed)
+    init = build_model(cfg.model_config()).state_dict()
+    evetac = [k for k in weights if "evetac" in k]
+    assert evetac and all(k in init for k in evetac)
+    assert sum(not torch.equal(weights[k], init[k]) for k in evetac) > len(evetac) // 2
+    loaded = load_run(tmp_path / "cot")  # deployed V+G, no Evetac branch
+    assert loaded.sensors == ("wrist", "gelsight")
+    assert not [k for k in loaded.policy.state_dict() if "evetac" in k]
+
+
+def test_cotraining_split_is_half_even_for_a_batch_of_one() -> None:
+    from mitas_data.model.policy import cotrain_split
+    from mitas_data.training.sampling import step_generator
+
+    for b in (2, 7, 64):
+        drops = [int(cotrain_split(b, generator=step_generator(0, s, 1)).sum()) for s in range(20)]
+        assert set(drops) <= {b // 2, b // 2 + b % 2}
+    ones = [bool(cotrain_split(1, generator=step_generator(0, s, 1))) for s in range(400)]
+    assert 0.43 < sum(ones) / len(ones) < 0.57  # Evetac in about half of the steps
 
 
 def test_closed_loop_rollouts_are_valid_episodes(tmp_path: Path, data: Path) -> None:
