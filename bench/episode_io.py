@@ -54,6 +54,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from mitas_data.episode import EpisodeInfo, EpisodeReader, EpisodeWriter, codec
+from mitas_data.episode import index as index_module
 from mitas_data.episode.writer import DEFAULT_COMPRESSION
 
 MB = 1e6
@@ -142,6 +143,23 @@ def read_lossless(ep: EpisodeReader, stream: str) -> np.ndarray:
     if stream == "evetac":
         return ep.read_events()
     return ep.read_images(stream).frames
+
+
+def read_fresh(path: Path, stream: str) -> np.ndarray:
+    """Open the file and read one lossless stream whole, as a user's first read does."""
+    with EpisodeReader(path) as ep:
+        return read_lossless(ep, stream)
+
+
+def read_unverified(path: Path, stream: str) -> np.ndarray:
+    """:func:`read_fresh` with the per-chunk verification (CRC-32 of the records, message
+    indexes against them) switched off: the difference is what verification costs."""
+    saved = index_module.check_records
+    index_module.check_records = lambda *a, **k: None
+    try:
+        return read_fresh(path, stream)
+    finally:
+        index_module.check_records = saved
 
 
 def reader_breakdown(ep: EpisodeReader, stream: str) -> dict[str, float]:
@@ -344,8 +362,10 @@ def main() -> None:
             flat = root / f"{stream}.bin"
             arr.tofile(flat)
             dtype, nbytes = arr.dtype, arr.nbytes
-            t_ep, _ = best_of(args.repeat, partial(read_lossless, ep, stream))
+            # a fresh reader each time: opening and verifying (CRCs, indexes) are part of a read
+            t_ep, _ = best_of(args.repeat, partial(read_fresh, ep_path, stream))
             t_raw, _ = best_of(args.repeat, partial(np.fromfile, flat, dtype))
+            t_bare, _ = best_of(args.repeat, partial(read_unverified, ep_path, stream))
             if stream in plain:
                 sum_ep, sum_raw = sum_ep + t_ep, sum_raw + t_raw
             read[stream] = {
@@ -353,6 +373,7 @@ def main() -> None:
                 "MBps": nbytes / MB / t_ep,
                 "raw_MBps": nbytes / MB / t_raw,
                 "vs_raw": t_raw / t_ep,
+                "verify_share": max(0.0, 1 - t_bare / t_ep),
                 **reader_breakdown(ep, stream),
             }
         together = sum_raw / sum_ep
@@ -361,7 +382,8 @@ def main() -> None:
             say(
                 f"read {stream:14s} {r['MBps']:7.0f} MB/s  raw file {r['raw_MBps']:7.0f} MB/s  "
                 f"-> {r['vs_raw']:.2f} of raw  (mcap iter {r['mcap_iter_s']:.2f} s, decode "
-                f"{r['decode_s']:.2f} s, stack {r['concat_s']:.2f} s)"
+                f"{r['decode_s']:.2f} s, stack {r['concat_s']:.2f} s); verification "
+                f"{r['verify_share']:.0%} of it"
             )
         say(
             f"read uncompressed streams ({', '.join(plain)}): worst {read_vs_raw:.2f}, together "

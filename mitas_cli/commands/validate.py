@@ -20,7 +20,12 @@ def validate(
     rate_tolerance: Annotated[float, typer.Option(help="Allowed relative rate deviation.")] = 0.2,
     gap_periods: Annotated[float, typer.Option(help="Gap limit in declared periods.")] = 5.0,
     min_gap: Annotated[float, typer.Option(help="Gaps shorter than this (s) are fine.")] = 0.1,
-    quick: Annotated[bool, typer.Option(help="Skip decoding every message.")] = False,
+    quick: Annotated[
+        bool,
+        typer.Option(
+            help="Check the summary, indexes and attachments only; skip reading every message."
+        ),
+    ] = False,
 ) -> None:
     """Check episodes; print each problem on its own line naming file, stream and time."""
     files = episode_files(paths)

@@ -29,6 +29,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo
+from mitas_data.episode.codec import bounded_log_time
 from mitas_data.episode.spec import STREAMS
 from mitas_data.episode.validate import validate_episode
 from mitas_data.episode.writer import partial_path
@@ -520,7 +521,7 @@ class _Conversion:
                 pk = self.packets.decode(packet, m.stamp_ns(packet))
                 ev, pub = pk.events, pk.stamp_ns
             self.check_pub(stream, pub, log)
-            w.write_events(log, ev, publish_ns=pub)
+            w.write_events(bounded_log_time(log, pub), ev, publish_ns=pub)
             return len(ev)
         if conn.msgtype in (m.FLOAT32, m.FLOAT64):
             so = self.map.streams[stream]

@@ -25,6 +25,17 @@ from .spec import EVENT_DTYPE, PACKED_EVENT_DTYPE_V1
 
 #: Longest span of event times inside one packet after its stamp, ns.
 MAX_PACKET_SPAN_NS = 100_000_000
+#: Largest difference between an event packet's log (receive) time and its stamp (publish
+#: time), either way, ns. The writer refuses more; rigs and converters clamp to it
+#: (:func:`bounded_log_time`). Readers rely on it to find every packet of a time range.
+MAX_EVENT_LOG_LAG_NS = 500_000_000
+
+
+def bounded_log_time(log_ns: int, publish_ns: int) -> int:
+    """``log_ns`` moved within :data:`MAX_EVENT_LOG_LAG_NS` of ``publish_ns`` (a receive lag
+    beyond it, as in a bag recorded under load, is clamped)."""
+    return min(max(log_ns, publish_ns - MAX_EVENT_LOG_LAG_NS), publish_ns + MAX_EVENT_LOG_LAG_NS)
+
 
 MESSAGE_TYPES: dict[str, Any] = {
     "foxglove.CompressedImage": CompressedImage,

@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import mmap
 import struct
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
+from pathlib import Path
 from typing import IO, NamedTuple
 
 import numpy as np
@@ -23,6 +24,7 @@ from mcap.records import ChunkIndex
 from mcap.summary import Summary
 
 from ..errors import EpisodeError
+from .integrity import check_chunk_header, check_records
 
 _MESSAGE_INDEX = 0x07
 _CHUNK = 0x06
@@ -40,13 +42,44 @@ class RawMessage(NamedTuple):
 
 
 class ChunkAccess:
-    """Chunk and message-index reads over a memory map of the file."""
+    """Chunk and message-index reads over a memory map of the file, verified
+    (:mod:`.integrity`): every chunk header against its index entry when opened, and each
+    chunk's records against their CRC and message indexes the first time they are read.
 
-    def __init__(self, f: IO[bytes], summary: Summary) -> None:
+    Args:
+        f: the open file; summary: its (CRC-checked) summary; data_end: where the summary
+        starts; path: for errors; streams: stream name of each channel id (for errors).
+    """
+
+    def __init__(
+        self,
+        f: IO[bytes],
+        summary: Summary,
+        *,
+        data_end: int,
+        path: Path,
+        streams: Mapping[int, str],
+    ) -> None:
         self._map = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
         self._view = memoryview(self._map)
         self._summary = summary
         self._cached: tuple[int, memoryview] | None = None
+        self._path, self._streams = path, dict(streams)
+        self._crc: dict[int, int] = {}  # chunk offset -> stored uncompressed CRC
+        for chunk in summary.chunk_indexes:
+            self._crc[chunk.chunk_start_offset] = check_chunk_header(
+                self._view, chunk, data_end=data_end, path=path, stream=self._stream_of(chunk)
+            )
+        self._verified: set[int] = set()
+
+    @property
+    def view(self) -> memoryview:
+        """The whole file (read-only, zero-copy)."""
+        return self._view
+
+    def _stream_of(self, chunk: ChunkIndex) -> str | None:
+        names = [self._streams.get(c) for c in chunk.message_index_offsets]
+        return names[0] if len(names) == 1 else None
 
     def close(self) -> None:
         self._cached = None
@@ -60,7 +93,7 @@ class ChunkAccess:
         """(log times, record offsets) of a message index record, int64 each."""
         opcode, _length, _channel, nbytes = struct.unpack_from("<BQHI", self._map, offset)
         if opcode != _MESSAGE_INDEX:
-            raise EpisodeError(f"corrupt message index at byte {offset}")
+            raise EpisodeError(f"corrupt message index at byte {offset}", path=self._path)
         pairs = np.frombuffer(self._map, "<u8", count=nbytes // 8, offset=offset + 15).reshape(
             -1, 2
         )
@@ -72,28 +105,81 @@ class ChunkAccess:
             return self._cached[1]
         at = chunk.chunk_start_offset
         if self._map[at] != _CHUNK:
-            raise EpisodeError(f"no chunk record at byte {at}")
+            raise EpisodeError(f"no chunk record at byte {at}", path=self._path)
         (clen,) = struct.unpack_from("<I", self._map, at + 9 + 28)
         rec_at = at + 9 + 28 + 4 + clen
         (rlen,) = struct.unpack_from("<Q", self._map, rec_at)
         data = self._view[rec_at + 8 : rec_at + 8 + rlen]
-        if chunk.compression == "":
-            out = data
-        elif chunk.compression == "zstd":
-            import zstandard
-
-            out = memoryview(
-                zstandard.ZstdDecompressor().decompress(
-                    data, max_output_size=chunk.uncompressed_size
-                )
+        out = self._decompress(chunk, data)
+        if at not in self._verified:
+            index = {ch: self.message_index(off) for ch, off in chunk.message_index_offsets.items()}
+            check_records(
+                out,
+                self._crc[at],
+                index,
+                path=self._path,
+                stream=self._stream_of(chunk),
+                time_ns=chunk.message_start_time,
             )
-        elif chunk.compression == "lz4":
-            import lz4.frame
-
-            out = memoryview(lz4.frame.decompress(data))
-        else:
-            raise EpisodeError(f"unsupported chunk compression {chunk.compression!r}")
+            self._verified.add(at)
         self._cached = (chunk.chunk_start_offset, out)
+        return out
+
+    def check_index(self, chunk: ChunkIndex) -> None:
+        """The message indexes of an uncompressed chunk against its records, without the CRC
+        (compressed chunks are checked when read)."""
+        if chunk.compression != "" or chunk.chunk_start_offset in self._verified:
+            return
+        at = chunk.chunk_start_offset
+        (clen,) = struct.unpack_from("<I", self._map, at + 9 + 28)
+        rec_at = at + 9 + 28 + 4 + clen
+        (rlen,) = struct.unpack_from("<Q", self._map, rec_at)
+        index = {ch: self.message_index(off) for ch, off in chunk.message_index_offsets.items()}
+        check_records(
+            self._view[rec_at + 8 : rec_at + 8 + rlen],
+            0,
+            index,
+            path=self._path,
+            stream=self._stream_of(chunk),
+            time_ns=chunk.message_start_time,
+        )
+
+    def _decompress(self, chunk: ChunkIndex, data: memoryview) -> memoryview:
+        """The chunk's uncompressed records; a damaged body is an error naming the chunk."""
+        kind = chunk.compression
+        try:
+            if kind == "":
+                out = data
+            elif kind == "zstd":
+                import zstandard
+
+                out = memoryview(
+                    zstandard.ZstdDecompressor().decompress(
+                        data, max_output_size=chunk.uncompressed_size
+                    )
+                )
+            elif kind == "lz4":
+                import lz4.frame
+
+                out = memoryview(lz4.frame.decompress(data))
+            else:
+                raise EpisodeError(f"unsupported chunk compression {kind!r}", path=self._path)
+        except EpisodeError:
+            raise
+        except Exception as err:  # lz4: RuntimeError; zstandard: ZstdError
+            raise EpisodeError(
+                f"chunk does not decompress ({kind}): {err}",
+                path=self._path,
+                stream=self._stream_of(chunk),
+                time_ns=chunk.message_start_time,
+            ) from err
+        if len(out) != chunk.uncompressed_size:
+            raise EpisodeError(
+                f"chunk decompresses to {len(out)} bytes, its index says {chunk.uncompressed_size}",
+                path=self._path,
+                stream=self._stream_of(chunk),
+                time_ns=chunk.message_start_time,
+            )
         return out
 
     def select(
@@ -136,7 +222,12 @@ class ChunkAccess:
             o = int(offsets[i])
             opcode, length, channel, seq, log, pub = _MSG_HEAD.unpack_from(buf, o)
             if opcode != _MESSAGE or channel != channel_id:
-                raise EpisodeError(f"message index points at a foreign record (offset {o})")
+                raise EpisodeError(
+                    f"message index points at a foreign record (offset {o})",
+                    path=self._path,
+                    stream=self._streams.get(channel_id),
+                    time_ns=int(self._summary.chunk_indexes[int(chunks[i])].message_start_time),
+                )
             yield RawMessage(log, pub, seq, buf[o + 31 : o + 9 + length])
 
 

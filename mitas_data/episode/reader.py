@@ -17,6 +17,7 @@ for events, ``t`` is each event's own time.
 
 from __future__ import annotations
 
+import mmap
 import os
 import struct
 from collections.abc import Iterator
@@ -28,8 +29,8 @@ from typing import IO, Any, NamedTuple
 import cv2
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Attachment, AttachmentIndex, Channel, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
 from ..errors import (
@@ -42,6 +43,7 @@ from ..errors import (
 )
 from . import codec
 from .index import ChunkAccess, RawMessage
+from .integrity import check_footer, parse_summary, read_indexed
 from .metadata import EpisodeInfo, SensorInfo, sensors_from_record
 from .spec import (
     CALIBRATION_RECORD,
@@ -58,8 +60,6 @@ from .spec import (
 )
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-_MESSAGE_INDEX_OPCODE = 0x07
-_EVENT_SLACK_NS = codec.MAX_PACKET_SPAN_NS
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,17 +140,20 @@ def check_format_version(version: str, *, path: Path) -> tuple[int, int]:
     return major, minor
 
 
-def open_summary(path: Path, f: IO[bytes]) -> tuple[SeekingReader, Summary]:
-    """Open an MCAP file of the mitas profile and read its summary, mapping failures to errors."""
+def open_summary(path: Path, f: IO[bytes]) -> tuple[Summary, int, dict[str, dict[str, str]]]:
+    """Open an MCAP file of the mitas profile: its summary (footer offsets and summary CRC
+    checked first, :func:`~.integrity.check_footer`), where the summary starts (the end of the
+    data section) and the metadata records by name, mapping failures to errors."""
     head = f.read(len(MCAP_MAGIC))
     if head != MCAP_MAGIC:
         raise NotAnEpisodeError("not an MCAP file (bad magic bytes)", path=path)
     f.seek(0)
-    reader = SeekingReader(f)
     try:
-        header = reader.get_header()
-    except (McapError, struct.error, ValueError, EOFError) as err:
+        header = next(iter(StreamReader(f, record_size_limit=1 << 20).records))
+    except (McapError, struct.error, ValueError, EOFError, StopIteration) as err:
         raise NotAnEpisodeError(f"unreadable MCAP header: {err}", path=path) from err
+    if not isinstance(header, Header):
+        raise NotAnEpisodeError("no MCAP header record after the magic bytes", path=path)
     if header.profile != PROFILE:
         raise NotAnEpisodeError(
             f"MCAP profile is {header.profile!r}, not {PROFILE!r}",
@@ -164,17 +167,23 @@ def open_summary(path: Path, f: IO[bytes]) -> tuple[SeekingReader, Summary]:
             path=path,
             hint=f"salvage it with `mitas recover {path} -o FIXED.mcap`",
         )
-    try:
-        summary = reader.get_summary()
-    except (McapError, struct.error, ValueError, EOFError) as err:
-        raise TruncatedEpisodeError(
-            f"corrupt summary section: {err}", path=path, hint="try `mitas recover`"
-        ) from err
-    if summary is None:
-        raise TruncatedEpisodeError(
-            "file has no summary section", path=path, hint="try `mitas recover`"
-        )
-    return reader, summary
+    with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as whole:
+        view = memoryview(whole)
+        try:
+            summary_start, _ = check_footer(view, path=path)
+            if summary_start == 0:
+                raise TruncatedEpisodeError(
+                    "file has no summary section", path=path, hint="try `mitas recover`"
+                )
+            summary = parse_summary(view, summary_start, path=path)
+            records: dict[str, dict[str, str]] = {}
+            for index in summary.metadata_indexes:
+                record = read_indexed(view, index, path=path)
+                if isinstance(record, Metadata):
+                    records[record.name] = dict(record.metadata)
+        finally:
+            view.release()
+    return summary, summary_start, records
 
 
 class EpisodeReader:
@@ -199,9 +208,8 @@ class EpisodeReader:
         except OSError as err:
             raise EpisodeError(f"cannot open: {err.strerror}", path=self.path) from err
         try:
-            self._reader, self._summary = open_summary(self.path, self._file)
-            records = {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
-        except (McapError, struct.error, ValueError, EOFError) as err:
+            self._summary, data_end, records = open_summary(self.path, self._file)
+        except (McapError, struct.error, ValueError, EOFError, OSError) as err:
             self._file.close()
             raise TruncatedEpisodeError(f"corrupt file: {err}", path=self.path) from err
         except BaseException:
@@ -225,7 +233,17 @@ class EpisodeReader:
             if stream in STREAMS:
                 self._channels[stream] = channel
         self._streams: dict[str, StreamInfo] | None = None
-        self._chunks = ChunkAccess(self._file, self._summary)
+        try:
+            self._chunks = ChunkAccess(
+                self._file,
+                self._summary,
+                data_end=data_end,
+                path=self.path,
+                streams={c.id: s for s, c in self._channels.items()},
+            )
+        except BaseException:
+            self._file.close()
+            raise
 
     # --- lifecycle -------------------------------------------------------------------------------
 
@@ -282,9 +300,18 @@ class EpisodeReader:
                 if channel_id in by_channel:
                     by_channel[channel_id].append(self._read_message_index(offset))
         out: dict[str, StreamInfo] = {}
+        stats = self._summary.statistics
         for stream, channel in self._channels.items():
             parts = by_channel[channel.id]
             times = np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+            counted = None if stats is None else stats.channel_message_counts.get(channel.id, 0)
+            if counted is not None and counted != len(times):
+                raise EpisodeError(
+                    f"message indexes list {len(times)} messages, the statistics {counted}",
+                    path=self.path,
+                    stream=stream,
+                    hint="the file is damaged; `mitas validate` lists every problem",
+                )
             out[stream] = StreamInfo(
                 name=stream,
                 topic=channel.topic,
@@ -297,13 +324,7 @@ class EpisodeReader:
         return out
 
     def _read_message_index(self, offset: int) -> np.ndarray:
-        self._file.seek(offset)
-        head = self._file.read(1 + 8 + 2 + 4)
-        opcode, _length, _channel, nbytes = struct.unpack("<BQHI", head)
-        if opcode != _MESSAGE_INDEX_OPCODE:
-            raise EpisodeError("corrupt message index", path=self.path)
-        pairs = np.frombuffer(self._file.read(nbytes), "<u8").reshape(-1, 2)
-        return pairs[:, 0].astype(np.int64)
+        return self._chunks.message_index(offset)[0]  # header checked when the file opened
 
     @property
     def start_ns(self) -> int:
@@ -404,14 +425,19 @@ class EpisodeReader:
         return (h, w) if stream == "evetac_frames" else (h, w, 3)
 
     def read_events(self, *, start_ns: int | None = None, end_ns: int | None = None) -> np.ndarray:
-        """Evetac events whose own time ``t`` lies in [start_ns, end_ns), as ``EVENT_DTYPE``.
+        """Evetac events whose own time ``t`` lies in [start_ns, end_ns), as ``EVENT_DTYPE``,
+        whatever the packets' log (receive) lag.
 
-        Packets are at most 100 ms long, so packets logged up to 100 ms before ``start_ns``
-        are read too and filtered by event time.
+        Packets are selected by log time: a packet's events lie within 100 ms after its stamp
+        (:data:`~.codec.MAX_PACKET_SPAN_NS`) and its log time within ±500 ms of the stamp
+        (:data:`~.codec.MAX_EVENT_LOG_LAG_NS`), so the packets logged in
+        ``[start_ns − 600 ms, end_ns + 500 ms)`` are read and filtered by event time.
         """
-        lo = None if start_ns is None else max(0, start_ns - _EVENT_SLACK_NS)
+        lag = codec.MAX_EVENT_LOG_LAG_NS
+        lo = None if start_ns is None else max(0, start_ns - codec.MAX_PACKET_SPAN_NS - lag)
+        hi = None if end_ns is None else end_ns + lag
         channel = self._channel("evetac")
-        _, chunks, offsets = self._chunks.select(channel.id, start_ns=lo, end_ns=end_ns)
+        _, chunks, offsets = self._chunks.select(channel.id, start_ns=lo, end_ns=hi)
         # Format-2 packets hold EVENT_DTYPE bytes: (record buffer, start, end) spans to copy.
         spans: list[tuple[memoryview, np.ndarray, np.ndarray]] = []
         others: list[np.ndarray] = []  # packets in another layout, decoded one by one
@@ -500,10 +526,48 @@ class EpisodeReader:
         """Names of the file's attachments, from the summary."""
         return [a.name for a in self._summary.attachment_indexes]
 
+    @property
+    def attachment_indexes(self) -> list[AttachmentIndex]:
+        """The summary's attachment index entries (offset, length, name, ...)."""
+        return list(self._summary.attachment_indexes)
+
+    def iter_attachments(self) -> Iterator[Attachment]:
+        """Every attachment, through the summary's index, each checked against its CRC."""
+        for index in self._summary.attachment_indexes:
+            record = read_indexed(self._chunks.view, index, path=self.path)
+            if isinstance(record, Attachment):
+                yield record
+
+    @property
+    def summary(self) -> Summary:
+        """The file's (CRC-checked) MCAP summary: schemas, channels, indexes, statistics."""
+        return self._summary
+
+    @property
+    def file_view(self) -> memoryview:
+        """The whole file, read-only and zero-copy (valid while the reader is open)."""
+        return self._chunks.view
+
+    def channel_id(self, stream: str) -> int:
+        """The MCAP channel id of a stream."""
+        return self._channel(stream).id
+
+    def check_indexes(self) -> None:
+        """Check every uncompressed chunk's message indexes against its records (no CRC, no
+        decompression): what ``validate --quick`` adds to the checks made when opening."""
+        for chunk in self._summary.chunk_indexes:
+            self._chunks.check_index(chunk)
+
+    def check_chunks(self) -> None:
+        """Read every chunk once: CRC, decompression and message indexes (an
+        :class:`EpisodeError` naming the first damaged chunk's stream and time)."""
+        for chunk in self._summary.chunk_indexes:
+            self._chunks.records(chunk)
+
     def reference(self, sensor: str) -> np.ndarray | None:
         """No-contact reference frame of ``gelsight`` (RGB) or ``evetac`` (mono), if attached."""
         name = {"gelsight": GELSIGHT_REFERENCE, "evetac": EVETAC_REFERENCE}.get(sensor)
-        for attachment in self._reader.iter_attachments():
+        for attachment in self.iter_attachments():
             if attachment.name == name:
                 flag = cv2.IMREAD_COLOR if sensor == "gelsight" else cv2.IMREAD_GRAYSCALE
                 img = cv2.imdecode(np.frombuffer(attachment.data, np.uint8), flag)

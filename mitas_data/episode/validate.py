@@ -1,26 +1,38 @@
 """Check that files are valid mitas episodes, reporting every problem with file, stream and time.
 
-Checks, in order: the file opens as a mitas episode of a known format version; the metadata
-records are complete; the required streams are present; per stream, log and publish times are
-strictly increasing in file order, every message decodes and agrees with the declared sensor
-(image size, event coordinates); the measured rate is within tolerance of the declared rate; no
-gap between messages exceeds the threshold; the streams overlap in time.
+Checks, in order:
+
+1. Integrity (:mod:`.integrity`): the file opens as a mitas episode of a known format version,
+   its footer and summary CRC hold, every chunk header agrees with its index entry, and the
+   statistics' message counts equal the message indexes'. ``--quick`` adds the message-index
+   structure of every uncompressed chunk and every attachment's CRC, and stops there.
+2. Content (the default): the whole data section is read in file order, its CRC (the
+   data-section CRC: it covers metadata and attachment records too) and every chunk's CRC
+   checked; every message is compared with what the indexes return for it (time, sequence,
+   payload), and so are the metadata records and attachments, so a file is accepted only if
+   reading it gives exactly what was written. Per stream, log and publish times are strictly
+   increasing, an event packet's log time lies within ±500 ms of its stamp, and every message
+   decodes and agrees with the declared sensor (image size, event coordinates).
+3. Timing: the metadata records are complete, the required streams are present, each measured
+   rate is within tolerance of the declared one, no gap between messages exceeds the threshold,
+   and the streams overlap in time.
 """
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Schema
+from isal.isal_zlib import crc32
+from mcap.records import Attachment, Channel, DataEnd, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from ..errors import MitasError, format_time_ns
 from . import codec
+from .index import RawMessage
+from .integrity import check_attachment
 from .reader import EpisodeReader
 from .spec import (
     EPISODE_RECORD,
@@ -31,6 +43,22 @@ from .spec import (
     TOPIC_TO_STREAM,
 )
 from .writer import PARTIAL_SUFFIX
+
+#: Streams whose log time must stay within ``codec.MAX_EVENT_LOG_LAG_NS`` of the stamp.
+EVENT_LOG_BOUND = ("evetac",)
+
+
+def _fingerprint(m: Message | RawMessage) -> tuple[int, int, int, int]:
+    """(log time, publish time, sequence, CRC-32 of the payload) of one message."""
+    return (m.log_time, m.publish_time, m.sequence, crc32(m.data))
+
+
+def _channel_key(c: Channel) -> tuple[object, ...]:
+    return (c.id, c.topic, c.schema_id, c.message_encoding, sorted(c.metadata.items()))
+
+
+def _schema_key(s: Schema) -> tuple[object, ...]:
+    return (s.id, s.name, s.encoding, bytes(s.data))
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,7 +90,8 @@ class ValidationOptions:
         min_gap_s: ... unless it is shorter than this, s.
         min_overlap: the time span shared by all required streams, as a fraction of the episode's
             span, must be at least this.
-        decode: decode every message (slower, thorough).
+        decode: read and decode every message and compare it with the indexes (slower,
+            thorough); False is ``--quick``: structure and CRCs of the indexes only.
     """
 
     rate_tolerance: float = 0.2
@@ -99,10 +128,18 @@ def validate_episode(
     try:
         reader = EpisodeReader(path)
     except MitasError as err:
-        hint = f" ({err.hint})" if err.hint else ""
-        return [Problem(path, err.message + hint, err.stream)]
+        return [_refusal(path, err)]
     with reader:
-        return _Validator(reader, opts).run()
+        try:
+            validator = _Validator(reader, opts)  # reads the streams' index (checked)
+        except MitasError as err:
+            return [_refusal(path, err)]
+        return validator.run()
+
+
+def _refusal(path: Path, err: MitasError) -> Problem:
+    hint = f" ({err.hint})" if err.hint else ""
+    return Problem(path, err.message + hint, err.stream)
 
 
 class _Validator:
@@ -119,13 +156,26 @@ class _Validator:
         self.problems.append(Problem(self.path, message, stream, rel))
 
     def run(self) -> list[Problem]:
-        self.check_metadata()
-        self.check_presence()
-        if self.opts.decode:
-            self.check_messages()
-        self.check_rates_and_gaps()
-        self.check_overlap()
+        try:
+            self.check_structure()
+            self.check_metadata()
+            self.check_presence()
+            if self.opts.decode:
+                self.check_messages()
+            self.check_rates_and_gaps()
+            self.check_overlap()
+        except MitasError as err:  # the indexes or the data are damaged: what was found so far
+            self.add(err.message, err.stream, err.time_ns)
         return self.problems
+
+    def check_structure(self) -> None:
+        """Index structure without reading every byte: statistics against message indexes (on
+        ``streams``), each uncompressed chunk's message index against its records, and the
+        attachments' records and CRCs."""
+        self.reader.streams  # noqa: B018  # counts checked against the statistics
+        self.reader.check_indexes()
+        for index in self.reader.attachment_indexes:
+            check_attachment(self.reader.file_view, index, path=self.path)
 
     def declared_rate(self, stream: str) -> float:
         info = self.reader.sensors.get(stream)
@@ -161,17 +211,71 @@ class _Validator:
         last_pub: dict[str, int] = {}
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
+        seen: dict[int, list[tuple[int, int, int, int]]] = {}  # channel -> messages in file
+        metadata: dict[str, dict[str, str]] = {}
+        attachments: dict[str, int] = {}
         try:
             with open(self.path, "rb") as f:
                 for record in StreamReader(f, validate_crcs=True).records:
+                    if isinstance(record, DataEnd):
+                        break  # the summary's copies are compared below, not collected
                     if isinstance(record, Schema):
                         schemas[record.id] = record
                     elif isinstance(record, Channel):
                         channels[record.id] = record
                     elif isinstance(record, Message):
+                        seen.setdefault(record.channel_id, []).append(_fingerprint(record))
                         self.check_message(record, schemas, channels, last_log, last_pub)
-        except (McapError, struct.error, ValueError, EOFError) as err:
-            self.add(f"corrupt data section: {err}")
+                    elif isinstance(record, Metadata):
+                        metadata[record.name] = dict(record.metadata)
+                    elif isinstance(record, Attachment):
+                        attachments[record.name] = crc32(record.data)
+        except Exception as err:  # McapError, struct.error, lz4/zstd errors ...
+            self.corrupt_data_section(err)
+            return
+        self.check_indexed_equals_data(seen, metadata, attachments, schemas, channels)
+
+    def corrupt_data_section(self, err: Exception) -> None:
+        """Report a data section that does not read in file order, naming the damaged chunk's
+        stream and time when the indexes lead to it."""
+        try:
+            self.reader.check_chunks()
+        except MitasError as found:
+            self.add(found.message, found.stream, found.time_ns)
+            return
+        self.add(f"corrupt data section: {type(err).__name__}: {err}")
+
+    def check_indexed_equals_data(
+        self,
+        seen: dict[int, list[tuple[int, int, int, int]]],
+        metadata: dict[str, dict[str, str]],
+        attachments: dict[str, int],
+        schemas: dict[int, Schema],
+        channels: dict[int, Channel],
+    ) -> None:
+        """What the summary and indexes give (what every reader returns) equals the data
+        section read in file order: schemas and channels, each stream's messages, the metadata
+        records and the attachments."""
+        summary = self.reader.summary
+        for cid in seen:
+            mine, theirs = channels.get(cid), summary.channels.get(cid)
+            if theirs is None or mine is None or _channel_key(mine) != _channel_key(theirs):
+                self.add(f"the summary does not describe channel {cid} as the data does")
+                return
+            s_mine, s_theirs = schemas.get(mine.schema_id), summary.schemas.get(mine.schema_id)
+            if s_mine is None or s_theirs is None or _schema_key(s_mine) != _schema_key(s_theirs):
+                self.add(f"the summary does not describe schema {mine.schema_id} as the data does")
+                return
+        for stream in self.reader.streams:
+            channel = self.reader.channel_id(stream)
+            indexed = sorted(_fingerprint(m) for m in self.reader.iter_messages(stream))
+            if indexed != sorted(seen.get(channel, [])):
+                self.add("the indexes do not match the messages in the file", stream)
+        if self.reader.records != metadata:
+            self.add("the metadata index does not match the metadata records in the file")
+        indexed_att = {a.name: crc32(a.data) for a in self.reader.iter_attachments()}
+        if indexed_att != attachments:
+            self.add("the attachment index does not match the attachments in the file")
 
     def check_message(
         self,
@@ -196,6 +300,15 @@ class _Validator:
                 self.add(f"schema is {got}, expected {STREAMS[stream].schema}", stream)
             last_log[stream] = msg.log_time
             return
+        if stream in EVENT_LOG_BOUND and abs(msg.log_time - msg.publish_time) > (
+            codec.MAX_EVENT_LOG_LAG_NS
+        ):
+            self.add(
+                f"log time {(msg.log_time - msg.publish_time) / 1e6:+.0f} ms from the packet "
+                f"stamp (at most ±{codec.MAX_EVENT_LOG_LAG_NS // 1_000_000} ms)",
+                stream,
+                msg.log_time,
+            )
         for last, t, what in (
             (last_log, msg.log_time, "log"),
             (last_pub, msg.publish_time, "publish"),

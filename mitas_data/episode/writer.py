@@ -129,7 +129,13 @@ class EpisodeWriter:
         self._chunk_size = chunk_size
         # The mcap Writer writes header, schemas, channels, metadata, attachments and the summary;
         # the chunks, one per stream per flush, are serialised here (see _write_chunk).
-        self._mcap = McapWriter(self._file, use_chunking=False, compression=CompressionType.NONE)
+        # The mcap Writer's data-section CRC covers what it writes; _write_data adds the rest.
+        self._mcap = McapWriter(
+            self._file,
+            use_chunking=False,
+            compression=CompressionType.NONE,
+            enable_data_crcs=True,
+        )
         self._mcap.start(profile=PROFILE, library=f"mitas {__version__}")
         self._mcap.add_metadata(EPISODE_RECORD, info.to_record())
         self._mcap.add_metadata(SENSORS_RECORD, sensors_to_record(sensors))
@@ -283,10 +289,9 @@ class EpisodeWriter:
         )
         f = self._file
         chunk_at = f.tell()
-        f.write(header + name + len(body).to_bytes(8, "little"))
-        f.write(body)
+        self._write_data(header + name + len(body).to_bytes(8, "little"), body)
         index_at = f.tell()
-        f.write(_INDEX_HEAD.pack(0x07, 2 + 4 + len(index), channel, len(index)) + index)
+        self._write_data(_INDEX_HEAD.pack(0x07, 2 + 4 + len(index), channel, len(index)) + index)
         mw._Writer__chunk_indices.append(  # type: ignore[attr-defined]
             ChunkIndex(
                 message_start_time=start,
@@ -309,6 +314,16 @@ class EpisodeWriter:
         stats.channel_message_counts[channel] += len(messages)
         stats.chunk_count += 1
         f.flush()
+
+    def _write_data(self, *parts: bytes) -> None:
+        """Write data-section bytes past the mcap Writer, keeping its data-section CRC (which
+        ``finish`` writes into the DataEnd record) equal to the CRC of every byte so far."""
+        mw = self._mcap
+        crc = mw._Writer__data_section_crc  # type: ignore[attr-defined]
+        for part in parts:
+            self._file.write(part)
+            crc = crc32(part, crc)
+        mw._Writer__data_section_crc = crc  # type: ignore[attr-defined]
 
     def _check_shape(self, stream: str, t: int, shape: tuple[int, ...]) -> None:
         first = self._shapes.setdefault(stream, shape)
@@ -354,11 +369,21 @@ class EpisodeWriter:
         """Write one packet of Evetac events (``EVENT_DTYPE``) received at ``t_ns``.
 
         The packet is stamped with ``publish_ns`` (default ``t_ns``); event times must be sorted
-        and lie in [stamp, stamp + 100 ms). An empty packet is allowed (and expected: a sensor
-        sends packets at its rate even when nothing happens).
+        and lie in [stamp, stamp + 100 ms), and ``t_ns`` within ±500 ms of the stamp
+        (:data:`~mitas_data.episode.codec.MAX_EVENT_LOG_LAG_NS`). An empty packet is allowed
+        (and expected: a sensor sends packets at its rate even when nothing happens).
         """
         t = self._check_time("evetac", t_ns)
         pub = _publish(t, publish_ns)
+        if abs(t - pub) > codec.MAX_EVENT_LOG_LAG_NS:
+            raise EpisodeWriteError(
+                f"log time is {(t - pub) / 1e6:+.1f} ms from the packet stamp; at most "
+                f"±{codec.MAX_EVENT_LOG_LAG_NS // 1_000_000} ms (clamp with "
+                "codec.bounded_log_time)",
+                path=self.path,
+                stream="evetac",
+                time_ns=t,
+            )
         if events.dtype != EVENT_DTYPE:
             events = _as_events(events, self.path, t)
         if len(events):

@@ -37,6 +37,7 @@ import numpy as np
 from mitas_data.functional.actions import MAX_STEP_M, MAX_STEP_RAD, clip_delta
 
 from ..episode import EpisodeInfo, EpisodeWriter, SensorInfo, partial_path
+from ..episode.codec import bounded_log_time
 from ..errors import EpisodeWriteError, MitasError, UsageError
 from .base import HostClock, RobotState, Sample, Source
 from .config import RigConfig
@@ -204,7 +205,8 @@ class _WriterThread(threading.Thread):
         w = self.writer
         p = s.payload
         if s.stream == "evetac":
-            w.write_events(s.log_ns, p, publish_ns=s.publish_ns)
+            # a receive lag beyond the format's bound (a stalled USB read) is clamped to it
+            w.write_events(bounded_log_time(s.log_ns, s.publish_ns), p, publish_ns=s.publish_ns)
         elif s.stream in ("wrist", "gelsight", "evetac_frames"):
             w.write_image(s.stream, s.log_ns, p, publish_ns=s.publish_ns)
         elif s.stream == "ee_pose":

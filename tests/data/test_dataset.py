@@ -269,3 +269,36 @@ def test_cli_windows_json(data: Path, cache: Path):
     res = CliRunner().invoke(app, ["windows", str(data), "--sensors", "V+G", "--cache-dir",
                                    str(cache)])  # fmt: skip
     assert res.exit_code == 0 and "windows from 4 episode(s)" in res.stdout
+
+
+@pytest.mark.parametrize("lag_ms", [5, 300])
+def test_cached_windows_equal_direct_ones_whatever_the_event_log_lag(
+    tmp_path: Path, lag_ms: int
+) -> None:
+    """Real rigs log (receive) event packets after their own time: cached windows (read in
+    groups of 32) equal windows cut directly from the file without lag, event for event."""
+    from dataclasses import replace
+    from typing import Any
+
+    from tests.episode.conftest import rewrite
+
+    src = write_episode(tmp_path / "src.mcap", duration_s=3.0, seed=9).path
+    (tmp_path / "lagged").mkdir()
+
+    def late(stream: str, msg: Any) -> Any:
+        return (
+            replace(msg, log_time=msg.log_time + lag_ms * 1_000_000) if stream == "evetac" else msg
+        )
+
+    lagged = rewrite(src, tmp_path / "lagged" / "ep.mcap", message=late)
+    ds = WindowDataset(lagged.parent, sensors="V+G+E", cache_dir=tmp_path / "cache")
+    sensors = parse_sensors("V+G+E")
+    with EpisodeReader(src) as r:
+        idx = index_episode(r, ds.config, sensors)
+        rows = np.arange(len(idx))
+        lo, hi = ds.stats.action.min, ds.stats.action.max
+        ref = cut_windows(r, idx, ds.config, sensors, rows, action_min=lo, action_max=hi)
+    assert len(ds) == len(idx) > 32
+    for row in rows:
+        item = ds[int(row)]
+        np.testing.assert_array_equal(item["evetac"].numpy(), ref["evetac"][row], err_msg=str(row))
