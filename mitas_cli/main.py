@@ -21,6 +21,7 @@ from .commands import (
     evaluate,
     export,
     info,
+    probe,
     record,
     recover,
     train,
@@ -49,6 +50,7 @@ for module in (
     windows,
     train,
     evaluate,
+    probe,
     viz,
     attention_report,
 ):

@@ -27,7 +27,7 @@ import hashlib
 import json
 import os
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -227,6 +227,10 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
     def __len__(self) -> int:
         return int(self._offsets[-1])
 
+    def episode_rows(self, e: int) -> range:
+        """The rows (window indices) of episode ``e`` (``episodes[e]``)."""
+        return range(int(self._offsets[e]), int(self._offsets[e + 1]))
+
     def _map(self, e: int, sensor: str) -> NDArray[Any]:
         key = (os.getpid(), e, sensor)  # opened lazily in each worker process
         m = self._maps.get(key)
@@ -335,12 +339,26 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
             else torch.utils.data.SequentialSampler(self)
         )
         sampler = torch.utils.data.BatchSampler(base, batch_size, drop_last)
+        return self.batch_loader(
+            sampler, num_workers=num_workers, compact=compact, persistent_workers=num_workers > 0
+        )
+
+    def batch_loader(
+        self,
+        batch_sampler: Iterable[Sequence[int]],
+        *,
+        num_workers: int = 0,
+        compact: bool = False,
+        **kwargs: Any,
+    ) -> torch.utils.data.DataLoader[dict[str, torch.Tensor]]:
+        """A DataLoader of whole batches, one :meth:`batch` fill per list of indices that
+        ``batch_sampler`` yields: the same tensors as ``default_collate`` of the items, without
+        the per-item allocation and collate copy (what ``train()`` uses)."""
         return torch.utils.data.DataLoader(
             _Batches(self, compact=compact),
-            sampler=sampler,
+            sampler=batch_sampler,  # type: ignore[arg-type]
             batch_size=None,
             num_workers=num_workers,
-            persistent_workers=num_workers > 0,
             **kwargs,
         )
 

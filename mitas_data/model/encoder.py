@@ -76,6 +76,10 @@ class MitasEncoder(nn.Module):
             out += [s] * (rows * cols)
         return (*out, *(["extra"] * self.extra_count))
 
+    def stem_tokens(self, obs: Mapping[str, Tensor], sensor: str) -> Tensor:
+        """One sensor's tokens before fusion (B, rows·cols, D): its stem and embedding."""
+        return self.embeds[sensor](self.stems[sensor](obs[sensor]))  # type: ignore[no-any-return]
+
     def forward(self, obs: Mapping[str, Tensor], sensors: tuple[str, ...]) -> Tensor:
         batch = check_obs(obs, sensors)
         tokens = [self.embeds[s](self.stems[s](obs[s])) for s in sensors]

@@ -215,10 +215,7 @@ def _batches(
         rank=env.rank,
         world=env.world,
     )
-    loader = torch.utils.data.DataLoader(
-        ds, batch_sampler=sampler, num_workers=config.num_workers, persistent_workers=False
-    )
-    return loader
+    return ds.batch_loader(sampler, num_workers=config.num_workers, persistent_workers=False)
 
 
 def _optimizer_step(

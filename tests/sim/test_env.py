@@ -182,6 +182,7 @@ def test_key_expert_backs_off_a_bound_blade_and_the_arm_yields_towards_the_keywa
     env = make_env("key_insertion", seed=0)
     env.reset(seed=0)
     task = env.task
+    task.expert_style = "scripted"  # type: ignore[attr-defined]  # the one that re-aims
     worst = 0.0
     while True:
         r = env.step(env.expert_action())
@@ -193,6 +194,24 @@ def test_key_expert_backs_off_a_bound_blade_and_the_arm_yields_towards_the_keywa
     assert r.success
     assert task._attempt >= 1  # type: ignore[attr-defined]
     assert worst < 1.0  # mm: clearance + chamfer + the arm's give
+
+
+def test_key_feedback_expert_is_memoryless() -> None:
+    """The default key expert is a function of the state alone (no phase, no random aim): the
+    same state gives the same action whatever the random stream, and it succeeds without a
+    rim catch."""
+    env = make_env("key_insertion", seed=0)
+    env.reset(seed=0)
+    task = env.task
+    assert task.expert_style == "feedback"  # type: ignore[attr-defined]
+    while True:
+        a = task.expert(np.random.default_rng(1), know_in_hand=True)
+        b = task.expert(np.random.default_rng(2), know_in_hand=True)
+        np.testing.assert_array_equal(a, b)
+        r = env.step(env.expert_action())
+        if r.done:
+            break
+    assert r.success and task.catches == 0  # type: ignore[attr-defined]
 
 
 def test_physics_only_steps_log_pose_and_render_nothing() -> None:

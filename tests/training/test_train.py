@@ -258,3 +258,29 @@ def test_tensorboard_events_when_installed(tmp_path: Path, data: Path) -> None:
         json.loads(x)["loss"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     ]
     assert [e.value for e in acc.Scalars("train/loss")] == pytest.approx(jsonl, rel=1e-6)
+
+
+def test_whole_batch_loader_gives_the_per_item_loss(data: Path) -> None:
+    """train() is fed whole batches (one WindowDataset.batch fill per step); the loss on the
+    first step's batch equals the loss on default_collate of the same items."""
+    from mitas_data.model import build_model
+    from mitas_data.training.distributed import Dist
+    from mitas_data.training.loop import _batches, open_datasets
+    from mitas_data.training.objective import policy_loss
+    from mitas_data.training.sampling import StepBatchSampler
+
+    cfg = TrainConfig(steps=2, batch_size=5, val_fraction=0.0, sensors="V+G+E")
+    ds, _ = open_datasets([data], cfg)
+    env = Dist()
+    whole = next(iter(_batches(ds, cfg, 0, env)))
+    idx = next(iter(StepBatchSampler(n=len(ds), batch_size=5, seed=cfg.seed, start=0, steps=2)))
+    items = torch.utils.data.default_collate([ds[i] for i in idx])
+    assert whole.keys() == items.keys()
+    for k in whole:
+        assert torch.equal(whole[k], items[k]), k
+    torch.manual_seed(0)
+    model = build_model(cfg.model_config())
+    with torch.no_grad():
+        a = policy_loss(model, whole, cfg, 0, env)
+        b = policy_loss(model, items, cfg, 0, env)
+    assert torch.equal(a, b) and torch.isfinite(a)

@@ -1,0 +1,76 @@
+"""``mitas probe RUN --data EPISODES``: how well a policy's features determine the sim's
+privileged in-hand pose, per sensor and level (input, stem, tokens), on held-out episodes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from .._console import console, progress_bar
+
+
+def probe(
+    run: Annotated[
+        Path, typer.Argument(help="Run folder (or checkpoint folder).", show_default=False)
+    ],
+    data: Annotated[
+        list[Path],
+        typer.Option(
+            "--data",
+            help="Held-out episodes recorded in the simulated rig (files or folders).",
+            show_default=False,
+        ),
+    ],
+    windows: Annotated[int, typer.Option(min=1, help="Windows per episode, evenly spaced.")] = 8,
+    folds: Annotated[int, typer.Option(min=2, help="Episode-wise cross-validation folds.")] = 5,
+    alpha: Annotated[
+        float, typer.Option(min=0.0, help="Ridge penalty, per training window.")
+    ] = 1.0,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="JSON report (default RUN/probe.json).")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+) -> None:
+    """Probe a policy: ridge regression of each episode's in-hand pose (u, v mm; yaw deg, from
+    the sim's outcome record) from every sensor's normalised input, stem tokens and fused
+    conditioning tokens, cross-validated over episodes. A sensor whose input scores high and
+    whose tokens score low is one the encoder has not learnt to read."""
+    from mitas_data.evaluation.probe import TARGETS, probe_run
+
+    target = out or run / "probe.json"
+    with progress_bar() as bar:
+        job = bar.add_task("probe", total=None)
+        report = probe_run(
+            run,
+            data,
+            windows_per_episode=windows,
+            folds=folds,
+            alpha=alpha,
+            out=target,
+            progress=lambda done, total: bar.update(job, completed=done, total=total),
+        )
+    if as_json:
+        console.print_json(json.dumps(report.to_json()))
+        return
+    table = Table(
+        title=f"held-out R² (rms) over {report.windows} windows of {report.episodes} episodes, "
+        f"{report.folds} folds",
+        box=None,
+    )
+    table.add_column("sensor")
+    table.add_column("level")
+    for t, unit in TARGETS.items():
+        table.add_column(f"{t.removeprefix('in_hand_')} ({unit})", justify="right")
+    for sensor, levels in report.scores.items():
+        for level, by_t in levels.items():
+            table.add_row(sensor, level, *(f"{v.r2:+.2f} ({v.rms:.2f})" for v in by_t.values()))
+    console.print(table)
+    console.print(f"saved {target}", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("probe")(probe)

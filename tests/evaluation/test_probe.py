@@ -1,0 +1,74 @@
+"""``mitas probe``: the in-hand pose regressed from a run's features, per sensor and level."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from mitas_cli.main import main
+from mitas_data.errors import DataError
+from mitas_data.evaluation.probe import LEVELS, TARGETS, probe_run
+from mitas_data.sim import record_sim
+from mitas_data.training.config import TrainConfig
+from mitas_data.training.loop import train
+from tests.episode.conftest import write_synthetic
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("probe")
+    record_sim(root / "eps", task="key_insertion", episodes=6, seed=3)
+    cfg = TrainConfig(preset="tiny", sensors="V+G", steps=2, batch_size=4, val_fraction=0.0)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MITAS_CACHE_DIR", str(root / "cache"))
+        train([root / "eps"], root / "run", cfg)
+    return root / "eps", root / "run"
+
+
+def test_probe_scores_every_sensor_and_level(
+    sim_run: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    eps, run = sim_run
+    monkeypatch.setenv("MITAS_CACHE_DIR", str(tmp_path / "cache"))
+    report = probe_run(run, [eps], windows_per_episode=4, folds=3, out=tmp_path / "p.json")
+    assert (report.episodes, report.windows) == (6, 24)
+    assert set(report.scores) == {"wrist", "gelsight"}
+    for levels in report.scores.values():
+        assert tuple(levels) == LEVELS
+        for by_target in levels.values():
+            assert tuple(by_target) == tuple(TARGETS)
+            assert all(math.isfinite(v.r2) and v.rms >= 0 and v.std > 0 for v in by_target.values())
+    saved = json.loads((tmp_path / "p.json").read_text())
+    assert saved["scores"]["gelsight"]["input"]["in_hand_yaw_deg"]["r2"] == pytest.approx(
+        report.scores["gelsight"]["input"]["in_hand_yaw_deg"].r2
+    )
+
+
+def test_cli_probe_prints_the_table(
+    sim_run: tuple[Path, Path],
+    capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    eps, run = sim_run
+    out = tmp_path / "probe.json"
+    monkeypatch.setenv("MITAS_CACHE_DIR", str(tmp_path / "cache"))
+    code = main(["probe", str(run), "--data", str(eps), "--windows", "2", "--folds", "2",
+                 "-o", str(out)])  # fmt: skip
+    assert code == 0 and out.exists()
+    text = capsys.readouterr().out
+    assert "gelsight" in text and "tokens" in text and "yaw_deg" in text
+
+
+def test_episodes_without_the_privileged_pose_are_refused(
+    sim_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    _, run = sim_run
+    real = write_synthetic(tmp_path / "real.mcap", duration_s=1.0).path
+    with pytest.raises(DataError, match="in_hand_u_mm") as err:
+        probe_run(run, [real])
+    assert err.value.path == real
+    assert main(["probe", str(run), "--data", str(real)]) == 1
