@@ -154,12 +154,16 @@ def read_fresh(path: Path, stream: str) -> np.ndarray:
 def read_unverified(path: Path, stream: str) -> np.ndarray:
     """:func:`read_fresh` with the per-chunk verification (CRC-32 of the records, message
     indexes against them) switched off: the difference is what verification costs."""
-    saved = index_module.check_records
-    index_module.check_records = lambda *a, **k: None
+    saved = getattr(index_module, "check_records", None)
+    prefetch = getattr(index_module.ChunkAccess, "prefetch", None)
+    index_module.check_records = lambda *a, **k: None  # type: ignore[assignment]
+    index_module.ChunkAccess.prefetch = lambda *a, **k: None  # type: ignore[method-assign]
     try:
         return read_fresh(path, stream)
     finally:
-        index_module.check_records = saved
+        index_module.check_records = saved  # type: ignore[assignment]
+        if prefetch is not None:
+            index_module.ChunkAccess.prefetch = prefetch  # type: ignore[method-assign]
 
 
 def reader_breakdown(ep: EpisodeReader, stream: str) -> dict[str, float]:
@@ -283,6 +287,11 @@ def main() -> None:
         default="cpu",
         help="cpu: process CPU time, robust to other jobs on a shared machine (default)",
     )
+    ap.add_argument(
+        "--no-pin",
+        action="store_true",
+        help="use every core (with --clock wall: shows the CRC thread running beside decoding)",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object instead")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
@@ -291,7 +300,7 @@ def main() -> None:
     args = ap.parse_args()
     say = (lambda *a: None) if args.json else print
 
-    cpu = pin_one_core()
+    cpu = None if args.no_pin else pin_one_core()
     set_clock(args.clock)
     data = make_rig_data(args.duration, mean_event_rate=args.event_rate, seed=args.seed)
     inp = data.input_bytes()

@@ -14,12 +14,15 @@ sequence u32, log_time u64, publish_time u64, data.
 from __future__ import annotations
 
 import mmap
+import os
 import struct
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, NamedTuple
 
 import numpy as np
+from isal.isal_zlib import crc32
 from mcap.records import ChunkIndex
 from mcap.summary import Summary
 
@@ -46,6 +49,11 @@ class ChunkAccess:
     (:mod:`.integrity`): every chunk header against its index entry when opened, and each
     chunk's records against their CRC and message indexes the first time they are read.
 
+    The CRC-32 of the uncompressed chunks a read will touch runs in one background thread
+    (:meth:`prefetch`, started by :meth:`select`): isal's CRC releases the GIL, so it runs
+    beside the decoding of the chunks before; :meth:`records` waits for a chunk's CRC before it
+    returns the chunk.
+
     Args:
         f: the open file; summary: its (CRC-checked) summary; data_end: where the summary
         starts; path: for errors; streams: stream name of each channel id (for errors).
@@ -71,6 +79,9 @@ class ChunkAccess:
                 self._view, chunk, data_end=data_end, path=path, stream=self._stream_of(chunk)
             )
         self._verified: set[int] = set()
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_pid = 0
+        self._pending: dict[int, Future[int]] = {}  # chunk offset -> CRC of its records
 
     @property
     def view(self) -> memoryview:
@@ -83,6 +94,11 @@ class ChunkAccess:
 
     def close(self) -> None:
         self._cached = None
+        for future in self._pending.values():
+            future.cancel()
+        if self._pool is not None and self._pool_pid == os.getpid():
+            self._pool.shutdown(wait=True)  # no CRC may still read the map
+        self._pool, self._pending = None, {}
         try:
             self._view.release()
             self._map.close()
@@ -99,6 +115,37 @@ class ChunkAccess:
         )
         return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
 
+    def _span(self, chunk: ChunkIndex) -> tuple[int, int]:
+        """(first byte, length) of a chunk's stored records (header checked when opened)."""
+        at = chunk.chunk_start_offset
+        (clen,) = struct.unpack_from("<I", self._map, at + 9 + 28)
+        rec_at = at + 9 + 28 + 4 + clen
+        (rlen,) = struct.unpack_from("<Q", self._map, rec_at)
+        return rec_at + 8, int(rlen)
+
+    def _crc_of(self, start: int, n: int) -> int:
+        part = self._view[start : start + n]
+        try:
+            return int(crc32(part))
+        finally:
+            part.release()
+
+    def prefetch(self, chunks: Iterable[ChunkIndex]) -> None:
+        """Start the CRC-32 of these chunks' records (uncompressed ones not yet verified) in
+        the background thread, in this order."""
+        if self._pool is not None and self._pool_pid != os.getpid():  # forked: a new thread
+            self._pool, self._pending = None, {}
+        for chunk in chunks:
+            at = chunk.chunk_start_offset
+            if chunk.compression or at in self._verified or at in self._pending:
+                continue
+            if self._crc[at] == 0:
+                continue
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(1, thread_name_prefix="mitas-crc")
+                self._pool_pid = os.getpid()
+            self._pending[at] = self._pool.submit(self._crc_of, *self._span(chunk))
+
     def records(self, chunk: ChunkIndex) -> memoryview:
         """The chunk's uncompressed records (a view into the map when stored uncompressed)."""
         if self._cached is not None and self._cached[0] == chunk.chunk_start_offset:
@@ -106,16 +153,18 @@ class ChunkAccess:
         at = chunk.chunk_start_offset
         if self._map[at] != _CHUNK:
             raise EpisodeError(f"no chunk record at byte {at}", path=self._path)
-        (clen,) = struct.unpack_from("<I", self._map, at + 9 + 28)
-        rec_at = at + 9 + 28 + 4 + clen
-        (rlen,) = struct.unpack_from("<Q", self._map, rec_at)
-        data = self._view[rec_at + 8 : rec_at + 8 + rlen]
+        start, rlen = self._span(chunk)
+        data = self._view[start : start + rlen]
         out = self._decompress(chunk, data)
         if at not in self._verified:
+            crc = self._crc[at]
+            pending = self._pending.pop(at, None)
+            if pending is not None and pending.result() == crc:
+                crc = 0  # verified beside the decoding; a mismatch is reported below
             index = {ch: self.message_index(off) for ch, off in chunk.message_index_offsets.items()}
             check_records(
                 out,
-                self._crc[at],
+                crc,
                 index,
                 path=self._path,
                 stream=self._stream_of(chunk),
@@ -203,6 +252,7 @@ class ChunkAccess:
             if end_ns is not None:
                 keep &= times < end_ns
             picks.append((times[keep], offsets[keep], k))
+        self.prefetch(self._summary.chunk_indexes[k] for t, _, k in picks if len(t))
         if not picks:
             empty = np.zeros(0, np.int64)
             return empty, empty, empty

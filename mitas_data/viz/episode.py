@@ -41,7 +41,7 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from numpy.typing import NDArray
 
 from mitas_data.episode import EpisodeReader
-from mitas_data.episode.codec import MAX_PACKET_SPAN_NS
+from mitas_data.episode.codec import MAX_EVENT_LOG_LAG_NS, MAX_PACKET_SPAN_NS
 from mitas_data.functional.activation import (
     event_counts,
     frame_activation,
@@ -237,15 +237,14 @@ class EpisodeLogger:
         if info.count == 0:
             return
         period = int(self.config.event_bin_ns)
-        t_start = info.first_ns // period * period
+        first, last = _event_span(ep)
+        t_start = first // period * period
+        stop = t_start + -(-(last + 1 - t_start) // period) * period  # no empty bins after
         step = -(-int(self.config.slice_ns) // period) * period  # slices of whole bins
-        last = info.last_ns + MAX_PACKET_SPAN_NS  # a packet's events lie within this of its stamp
-        cuts = period_edges(t_start, last, step)
+        cuts = period_edges(t_start, stop, step)
+        cuts[-1] = stop
         for lo, hi in zip(cuts[:-1].tolist(), cuts[1:].tolist(), strict=True):
             events = ep.read_events(start_ns=lo, end_ns=hi)
-            if hi == int(cuts[-1]):  # no empty bins after the last event
-                end = int(events["t"][-1]) + 1 if len(events) else lo + period
-                hi = t_start + -(-(end - t_start) // period) * period
             edges = period_edges(lo, hi, period)
             stamps = edges[1:] - 1  # a batch is shown at the end of its bin
             for polarity, entity in ((1, "evetac/events/on"), (0, "evetac/events/off")):
@@ -305,3 +304,19 @@ class EpisodeLogger:
         self._send(out, "gripper/width", g.times, rr.Scalars.columns(scalars=g.width * 1e3))
         if len(g.force) and np.isfinite(g.force).any():
             self._send(out, "gripper/force", g.times, rr.Scalars.columns(scalars=g.force))
+
+
+def _event_span(ep: EpisodeReader) -> tuple[int, int]:
+    """(first, last) event time, ns, read from the stream's first and last second only: a
+    packet's stamp lies within ``MAX_EVENT_LOG_LAG_NS`` of its log time and its events within
+    ``MAX_PACKET_SPAN_NS`` after the stamp. An episode without events near its ends uses its
+    first and last log time."""
+    info = ep.streams["evetac"]
+    reach = MAX_EVENT_LOG_LAG_NS + MAX_PACKET_SPAN_NS
+    head = ep.read_events(
+        start_ns=info.first_ns - MAX_EVENT_LOG_LAG_NS, end_ns=info.first_ns + reach
+    )
+    tail = ep.read_events(start_ns=info.last_ns - reach)
+    first = int(head["t"].min()) if len(head) else info.first_ns
+    last = int(tail["t"].max()) if len(tail) else info.last_ns
+    return min(first, last), max(first, last)
