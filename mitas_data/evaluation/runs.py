@@ -39,7 +39,7 @@ class LoadedRun:
 
 def load_run(run: str | Path, *, device: str = "cpu") -> LoadedRun:
     """Load the newest checkpoint of ``run`` (or a checkpoint folder). Never unpickles."""
-    ck = load_checkpoint(Path(run))
+    ck = load_checkpoint(Path(run), weights_only=True)
     try:
         mcfg = model_config_from_json(ck.meta["model_config"])
         tcfg = TrainConfig.from_dict(ck.meta["train_config"])

@@ -19,6 +19,10 @@ A run folder holds::
                                            groups and non-tensor state); ``loss``, ``val_loss``
     RUN/checkpoints/LATEST               name of the newest complete checkpoint
 
+An *inference copy* (:func:`copy_for_inference`, e.g. the committed evidence checkpoints) keeps
+only ``model.safetensors`` and ``meta.json`` of the newest checkpoint, with the training episode
+paths reduced to file names; it loads for evaluation (``weights_only``) but cannot be resumed.
+
 No random-number-generator state is saved: every draw of a run is a pure function of its seed
 and step (:mod:`mitas_data.training.sampling`), so a resumed run continues exactly without one.
 
@@ -136,10 +140,12 @@ def latest_checkpoint(run: Path) -> Path | None:
     return path
 
 
-def load_checkpoint(path: Path) -> Checkpoint:
+def load_checkpoint(path: Path, *, weights_only: bool = False) -> Checkpoint:
     """Load a checkpoint folder (or a run folder: its latest checkpoint).
 
-    Raises ``CheckpointError`` for anything corrupt or foreign. Never unpickles.
+    With ``weights_only`` the optimiser state is not read (it may be absent, as in an inference
+    copy) and ``optimizer`` is empty. Raises ``CheckpointError`` for anything corrupt or foreign.
+    Never unpickles.
     """
     path = Path(path)
     if (path / "checkpoints").is_dir():
@@ -162,14 +168,44 @@ def load_checkpoint(path: Path) -> Checkpoint:
             path=meta_path,
         )
     tensors: list[dict[str, torch.Tensor]] = []
-    for name in ("model.safetensors", "optimizer.safetensors"):
+    names = ["model.safetensors"] + ([] if weights_only else ["optimizer.safetensors"])
+    for name in names:
         try:
             tensors.append(load_file(str(path / name)))
         except FileNotFoundError as err:
             raise CheckpointError(f"checkpoint lacks {name}", path=path) from err
         except (SafetensorError, OSError, ValueError) as err:
             raise CheckpointError(f"corrupt {name}: {err}", path=path / name) from err
-    return Checkpoint(path=path, meta=meta, model=tensors[0], optimizer=tensors[1])
+    optimizer = tensors[1] if len(tensors) > 1 else {}
+    return Checkpoint(path=path, meta=meta, model=tensors[0], optimizer=optimizer)
+
+
+def copy_for_inference(run: Path, dest: Path, *, extra: tuple[str, ...] = ()) -> Path:
+    """Copy ``run``'s newest checkpoint into ``dest`` as an inference run folder: model weights,
+    ``meta.json`` (training episode paths reduced to file names), the run's ``config.json`` and
+    the files named in ``extra`` (e.g. ``metrics.jsonl``). ``dest`` must not exist. Returns the
+    checkpoint folder written."""
+    src = latest_checkpoint(run)
+    if src is None:
+        raise CheckpointError("run has no checkpoint yet", path=run)
+    if dest.exists():
+        raise CheckpointError("destination exists", path=dest, hint="remove it first")
+    meta = json.loads((src / "meta.json").read_text())
+    data = meta.get("data")
+    if isinstance(data, dict) and isinstance(data.get("episodes"), list):
+        data["episodes"] = [Path(str(p)).name for p in data["episodes"]]
+    tmp = dest.with_name(f".{dest.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    ck = tmp / "checkpoints" / src.name
+    ck.mkdir(parents=True)
+    shutil.copyfile(src / "model.safetensors", ck / "model.safetensors")
+    _write_json(ck / "meta.json", meta)
+    (tmp / "checkpoints" / LATEST).write_text(src.name + "\n")
+    for name in ("config.json", *extra):
+        if (run / name).exists():
+            shutil.copyfile(run / name, tmp / name)
+    os.replace(tmp, dest)
+    return dest / "checkpoints" / src.name
 
 
 # --- optimiser and RNG state as tensors + JSON ------------------------------------------------

@@ -9,7 +9,12 @@ import pytest
 import torch
 
 from mitas_data.errors import CheckpointError, ConfigError, UsageError
-from mitas_data.training.checkpoint import latest_checkpoint, load_checkpoint
+from mitas_data.evaluation.runs import load_run
+from mitas_data.training.checkpoint import (
+    copy_for_inference,
+    latest_checkpoint,
+    load_checkpoint,
+)
 from mitas_data.training.config import TrainConfig
 from mitas_data.training.loop import train
 from tests.episode.conftest import write_synthetic
@@ -94,6 +99,24 @@ def test_interrupted_save_leaves_previous_checkpoint(tmp_path: Path, data: Path)
     (half / "model.safetensors").write_bytes(b"\x00" * 10)
     assert latest_checkpoint(tmp_path / "run") == good
     assert load_checkpoint(tmp_path / "run").step == 4
+
+
+def test_inference_copy_loads_without_optimiser_and_cannot_resume(
+    tmp_path: Path, data: Path
+) -> None:
+    train([data], tmp_path / "run", CFG)
+    ck = copy_for_inference(tmp_path / "run", tmp_path / "slim", extra=("metrics.jsonl",))
+    assert sorted(p.name for p in ck.iterdir()) == ["meta.json", "model.safetensors"]
+    assert (tmp_path / "slim" / "metrics.jsonl").exists()
+    meta = json.loads((ck / "meta.json").read_text())
+    assert all("/" not in p for p in meta["data"]["episodes"])  # no local paths
+    full, slim = load_run(tmp_path / "run"), load_run(tmp_path / "slim")
+    a, b = full.policy.state_dict(), slim.policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(CheckpointError, match=r"lacks optimizer\.safetensors"):
+        load_checkpoint(tmp_path / "slim")
+    with pytest.raises(CheckpointError, match="destination exists"):
+        copy_for_inference(tmp_path / "run", tmp_path / "slim")
 
 
 def test_corrupt_and_foreign_checkpoints_are_refused(tmp_path: Path, data: Path) -> None:
