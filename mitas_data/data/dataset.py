@@ -27,7 +27,7 @@ import hashlib
 import json
 import os
 import warnings
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -185,18 +185,21 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
                 s in stored.images for s in self.sensors
             ):
                 return stored
-        images: dict[str, list[NDArray[np.float32]]] = {s: [] for s in self.sensors}
-        for e in eps:
-            for s in self.sensors:
+
+        def samples(s: str) -> Iterator[NDArray[np.float32]]:
+            # one episode's samples at a time: a list of all of them is ~40 MB of float32 per
+            # episode for Evetac (32 windows of 16 x 120 x 160), 22 GB for 570 episodes
+            for e in eps:
                 arr = np.load(
                     e.dirs[s] / ("counts.npy" if self._is_events(s) else "frames.npy"),
                     mmap_mode="r",
                 )
                 pick = np.unique(np.linspace(0, len(arr) - 1, _STATS_SAMPLES).astype(np.int64))
-                images[s].append(self._values(s, np.asarray(arr[pick])))
+                yield self._values(s, np.asarray(arr[pick]))
+
         stats = compute_stats(
             [e.actions for e in eps],
-            images,
+            {s: samples(s) for s in self.sensors},
             meta={
                 "fingerprint": fingerprint,
                 "episodes": len(eps),

@@ -302,3 +302,22 @@ def test_cached_windows_equal_direct_ones_whatever_the_event_log_lag(
     for row in rows:
         item = ds[int(row)]
         np.testing.assert_array_equal(item["evetac"].numpy(), ref["evetac"][row], err_msg=str(row))
+
+
+def test_stats_memory_does_not_grow_with_the_episodes(data: Path, tmp_path: Path):
+    """Image statistics stream one episode's samples at a time (600 sim episodes once held
+    22 GB of Evetac samples at once and were killed for memory)."""
+    import tracemalloc
+
+    paths = sorted(data.glob("*.mcap"))  # the last is the longest
+    peaks = []
+    for subset in (paths[-1:], paths):
+        common = dict(sensors="V+G+E", cache_dir=tmp_path / "cache")
+        WindowDataset(subset, **common)  # windows cached, outside the measurement
+        for f in (tmp_path / "cache" / "stats").iterdir():
+            f.unlink()
+        tracemalloc.start()
+        WindowDataset(subset, **common)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] < 1.5 * peaks[0], peaks
