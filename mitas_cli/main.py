@@ -7,13 +7,16 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import Annotated
 
 import typer
 from rich.markup import escape
 
+from mitas_data import __version__
 from mitas_data.errors import MitasError
 
-from ._console import err_console
+from . import _console, _help
+from ._console import console, err_console
 from .commands import (
     attention_report,
     convert,
@@ -30,6 +33,7 @@ from .commands import (
     windows,
 )
 
+_help.install()
 app = typer.Typer(
     name="mitas",
     help="Data toolkit and episode format for multi-resolution tactile imitation learning.",
@@ -39,6 +43,30 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        console.print(f"mitas {__version__}", highlight=False)
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No progress output (results still print).")
+    ] = False,
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """Data toolkit and episode format for multi-resolution tactile imitation learning."""
+    _console.QUIET = quiet
+
+
 for module in (
     demo,
     record,

@@ -30,7 +30,7 @@ def record(
         str, typer.Option(help="'sim' (the simulated rig) or a rig config file.")
     ] = "sim",
     task: Annotated[
-        str | None, typer.Option(help="Sim task (default key_insertion); see the list above.")
+        str | None, typer.Option(help="Sim task (default key_insertion); see the list below.")
     ] = None,
     episodes: Annotated[int, typer.Option(min=1, help="How many episodes to record.")] = 1,
     seed: Annotated[

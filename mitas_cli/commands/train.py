@@ -6,9 +6,9 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
 
-from .._console import console, err_console
+from .._console import LogProgress, console, err_console
 
 
 def train(
@@ -70,7 +70,7 @@ def train(
         ),
         TimeRemainingColumn(),
     )
-    bar = Progress(*columns, console=err_console)  # started at the first step, after data checks
+    bar = LogProgress(*columns, console=err_console)  # started at the first step, after data checks
     job = bar.add_task("train", total=cfg.steps, loss=float("nan"), val="-", sps=0.0)
 
     def on_step(m: Any) -> None:
