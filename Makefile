@@ -22,7 +22,7 @@ tests/js/node_modules/.package-lock.json: tests/js/package-lock.json
 	npm ci --prefix tests/js --no-audit --no-fund --loglevel=error
 
 demo: $(STAMP)
-	$(BIN)/mitas demo --out $(OUT)
+	$(BIN)/mitas demo --out $(OUT) --overwrite
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -64,7 +64,7 @@ def run_demo(
     tasks: Sequence[str] | None = None,
     episodes: int = 3,
     seed: int = 0,
-    overwrite: bool = True,
+    overwrite: bool = False,
     train_steps: int = 0,
     train_options: dict[str, Any] | None = None,
     rollouts: int = 0,
@@ -72,10 +72,13 @@ def run_demo(
 ) -> DemoResult:
     """Record ``episodes`` sim episodes per task into ``out/episodes/<task>/``, validate and
     summarise them; with ``train_steps`` > 0 also train into ``out/run`` and evaluate offline;
-    with ``rollouts`` > 0 evaluate closed loop per task. Deterministic for ``seed``."""
+    with ``rollouts`` > 0 evaluate closed loop per task. Deterministic for ``seed``. A folder
+    ``out`` that holds anything is refused unless ``overwrite``."""
+    from mitas_data.outputs import refuse_existing
     from mitas_data.sim import TASKS, record_sim
 
     out = Path(out)
+    refuse_existing([out], overwrite=overwrite)
     names = list(tasks) if tasks else list(TASKS)
     files: list[Path] = []
     success: dict[str, tuple[int, int]] = {}
@@ -94,7 +97,7 @@ def run_demo(
             task=task,
             episodes=episodes,
             seed=seed + 1000 * k,
-            overwrite=overwrite,
+            overwrite=True,  # the folder is the demo's own (refused above unless overwrite)
             progress=tick,
         )
         files.extend(Path(r.path) for r in results)
@@ -172,13 +175,14 @@ def _train_and_evaluate(
 
     firsts = [next(p for p in result.episodes if p.parent.name == t) for t in tasks]
     recording = result.out / "episodes.rrd"
-    visualize(firsts, save=recording, spawn=False)
+    visualize(firsts, save=recording, spawn=False, overwrite=True)
     if progress:
         progress("viz", 1, 1)
     report = attention_report(
         run,
         held_out[0],
         result.out / "attention",
+        overwrite=True,
         progress=(lambda d, n: progress("attention report", d, n)) if progress else None,
     )
     return replace(

@@ -21,6 +21,7 @@ def attention_report(
     batch_size: Annotated[int, typer.Option(min=1, help="Control steps per forward pass.")] = 16,
     seed: Annotated[int, typer.Option(help="Seed of the flow noise.")] = 0,
     device: Annotated[str, typer.Option(help="Torch device (cpu, cuda).")] = "cpu",
+    overwrite: Annotated[bool, typer.Option(help="Replace existing report files.")] = False,
 ) -> None:
     """Replay the policy over every control step of the episode and write the cross-attention
     from the executed action token to each modality (vision, GelSight, Evetac) as .rrd, .png,
@@ -38,6 +39,7 @@ def attention_report(
             episode,
             out,
             cfg,
+            overwrite=overwrite,
             progress=lambda done, n: bar.update(job, completed=done, total=n),
         )
     for kind in ("rrd", "png", "csv", "html"):

@@ -29,6 +29,9 @@ def demo(
         typer.Option(help="Training options (TOML); default: those of examples/train_tiny.toml."),
     ] = None,
     rollouts: Annotated[int, typer.Option(min=0, help="Closed-loop rollouts per task.")] = 5,
+    overwrite: Annotated[
+        bool, typer.Option(help="Replace what an earlier demo wrote into --out.")
+    ] = False,
 ) -> None:
     """Run the main job on the simulated rig, end to end.
 
@@ -56,6 +59,7 @@ def demo(
             train_steps=train_steps,
             train_options=options,
             rollouts=rollouts,
+            overwrite=overwrite,
             progress=progress,
         )
     table = Table(title="episodes", box=None)

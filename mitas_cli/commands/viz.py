@@ -26,6 +26,7 @@ def viz(
     event_bin_ms: Annotated[
         float, typer.Option(min=0.1, help="Raw events shown per batch, ms.")
     ] = 5.0,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing --save file.")] = False,
 ) -> None:
     """Show episodes on one timeline: wrist RGB, GelSight and its difference to the no-contact
     reference, Evetac frames, raw events and activation, end-effector path, actions, task and
@@ -36,7 +37,13 @@ def viz(
     cfg = VizConfig(events=events, event_bin_ns=round(event_bin_ms * 1e6))
     with progress_bar() as bar:
         job = bar.add_task("logging episodes", total=len(files))
-        logged = visualize(files, save=save, config=cfg, progress=lambda _ep: bar.advance(job))
+        logged = visualize(
+            files,
+            save=save,
+            config=cfg,
+            overwrite=overwrite,
+            progress=lambda _ep: bar.advance(job),
+        )
     rows = sum(sum(ep.rows.values()) for ep in logged)
     where = f"saved {save}" if save is not None else "sent to the viewer"
     console.print(f"{len(logged)} episode(s), {rows} rows: {where}", highlight=False)

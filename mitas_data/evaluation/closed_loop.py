@@ -68,11 +68,22 @@ class SimEvaluation:
                     "seed": r.seed,
                     "success": r.success,
                     "steps": r.steps,
-                    **r.metrics,
+                    **{k: _number(v) for k, v in r.metrics.items()},
                 }
                 for r in self.rollouts
             ],
         }
+
+
+def _number(text: str) -> int | float | str:
+    """A task metric (recorded as text in the episode's metadata) as a JSON number if it is one."""
+    for kind in (int, float):
+        try:
+            value = kind(text)
+        except ValueError:
+            continue
+        return value if math.isfinite(value) else text  # JSON has no NaN or infinity
+    return text
 
 
 def wilson_interval(successes: int, n: int, *, z: float = 1.959964) -> tuple[float, float]:

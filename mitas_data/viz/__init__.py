@@ -8,6 +8,7 @@ memory together. Importing this package imports rerun (``import mitas_data`` alo
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import sys
@@ -18,7 +19,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from mitas_data.episode import EpisodeReader
-from mitas_data.errors import MitasError, UsageError
+from mitas_data.errors import UsageError
+from mitas_data.outputs import atomic_output, refuse_existing
 
 from .blueprint import EpisodeLayout, default_blueprint
 from .episode import TIMELINE, EpisodeLogger, LoggedEpisode, VizConfig, entity_name
@@ -98,29 +100,35 @@ def visualize(
     save: str | os.PathLike[str] | None = None,
     config: VizConfig | None = None,
     spawn: bool = True,
+    overwrite: bool = False,
     progress: Callable[[LoggedEpisode], None] | None = None,
 ) -> list[LoggedEpisode]:
-    """Log episodes into one recording: saved to ``save`` (``.rrd``) or shown in a new viewer."""
+    """Log episodes into one recording: saved to ``save`` (``.rrd``) or shown in a new viewer.
+
+    An existing ``save`` file is refused unless ``overwrite``; the recording is written under a
+    temporary name and renamed when complete (:mod:`mitas_data.outputs`)."""
     if not paths:
         raise UsageError("no episode files given")
     cfg = config or VizConfig()
-    plan = layouts_for([Path(p) for p in paths])
     target = Path(save) if save is not None else None
     if target is not None and target.suffix != ".rrd":
         raise UsageError("the recording must be saved as a .rrd file", path=target)
-    rec = open_recording([lay for _, _, lay in plan], save=target, config=cfg, spawn=spawn)
-    logger = EpisodeLogger(rec, cfg)
-    logged: list[LoggedEpisode] = []
-    try:
-        for path, name, _ in plan:
-            done = logger.log(path, name)
+    if target is not None:
+        refuse_existing([target], overwrite=overwrite)
+    plan = layouts_for([Path(p) for p in paths])
+    with contextlib.ExitStack() as stack:
+        tmp = stack.enter_context(atomic_output(target)) if target is not None else None
+        rec = open_recording([lay for _, _, lay in plan], save=tmp, config=cfg, spawn=spawn)
+        logger = EpisodeLogger(rec, cfg)
+        logged: list[LoggedEpisode] = []
+        try:
+            for path, name, _ in plan:
+                done = logger.log(path, name)
+                rec.flush()
+                logged.append(done)
+                if progress:
+                    progress(done)
+        finally:
             rec.flush()
-            logged.append(done)
-            if progress:
-                progress(done)
-    except MitasError:
-        raise
-    finally:
-        rec.flush()
-        rec.disconnect()
+            rec.disconnect()
     return logged

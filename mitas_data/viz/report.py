@@ -22,6 +22,7 @@ from mitas_data.evaluation.attention import (
     replay_attention,
 )
 from mitas_data.functional.activation import PHASES, phase_means
+from mitas_data.outputs import atomic_output, refuse_existing
 
 from .plot import SERIES_COLORS, attention_plot
 
@@ -187,21 +188,21 @@ def attention_report(
     out: str | Path,
     config: AttentionConfig | None = None,
     *,
+    overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> ReportFiles:
     """Replay ``run`` over ``episode`` and write ``<stem>_attention.{rrd,png,csv,html}`` into
     ``out``: the sensor streams and attention on one timeline, the plot, one CSV row per
-    control step and a page with the plot and mean attention per phase."""
+    control step and a page with the plot and mean attention per phase.
+
+    Existing report files are refused unless ``overwrite``; each file is written under a
+    temporary name and renamed when complete (:mod:`mitas_data.outputs`)."""
     from mitas_data.episode import EpisodeReader
     from mitas_data.viz import VizConfig, layouts_for, open_recording
     from mitas_data.viz.episode import EpisodeLogger
 
     cfg = config or AttentionConfig()
     episode, out = Path(episode), Path(out)
-    trace = replay_attention(run, episode, cfg, progress=progress)
-    with EpisodeReader(episode) as ep:
-        t0, task, success = ep.start_ns, ep.info.task, ep.success
-    out.mkdir(parents=True, exist_ok=True)
     stem = episode.stem
     files = ReportFiles(
         rrd=out / f"{stem}_attention.rrd",
@@ -209,11 +210,18 @@ def attention_report(
         csv=out / f"{stem}_attention.csv",
         html=out / f"{stem}_attention.html",
     )
+    refuse_existing([files.rrd, files.png, files.csv, files.html], overwrite=overwrite)
+    trace = replay_attention(run, episode, cfg, progress=progress)
+    with EpisodeReader(episode) as ep:
+        t0, task, success = ep.start_ns, ep.info.task, ep.success
+    out.mkdir(parents=True, exist_ok=True)
     outcome = {True: "success", False: "failure", None: "unknown"}[success]
     title = f"Cross-attention per modality: {stem} ({task}, {outcome})"
-    write_csv(trace, files.csv, t0_ns=t0)
+    with atomic_output(files.csv) as tmp:
+        write_csv(trace, tmp, t0_ns=t0)
     png = plot_png(trace, t0_ns=t0, title=title)
-    files.png.write_bytes(png)
+    with atomic_output(files.png) as tmp:
+        tmp.write_bytes(png)
     facts = {
         "run": str(Path(run)),
         "episode": str(episode),
@@ -225,14 +233,16 @@ def attention_report(
         "seed": str(cfg.seed),
         "activation": trace.activation_source,
     }
-    write_html(trace, files.html, png=png, title=title, facts=facts, config=cfg)
+    with atomic_output(files.html) as tmp:
+        write_html(trace, tmp, png=png, title=title, facts=facts, config=cfg)
     viz_cfg = VizConfig()
     ((_, name, layout),) = layouts_for([episode], attention=True)
-    rec = open_recording([layout], save=files.rrd, config=viz_cfg, spawn=False)
-    try:
-        logged = EpisodeLogger(rec, viz_cfg).log(episode, name)
-        log_attention(rec, trace, prefix=logged.prefix, t0_ns=logged.t0_ns)
-    finally:
-        rec.flush()
-        rec.disconnect()
+    with atomic_output(files.rrd) as tmp:
+        rec = open_recording([layout], save=tmp, config=viz_cfg, spawn=False)
+        try:
+            logged = EpisodeLogger(rec, viz_cfg).log(episode, name)
+            log_attention(rec, trace, prefix=logged.prefix, t0_ns=logged.t0_ns)
+        finally:
+            rec.flush()
+            rec.disconnect()
     return files

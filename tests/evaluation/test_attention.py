@@ -71,6 +71,26 @@ def report(tmp_path_factory: pytest.TempPathFactory, run: Path, episode: Path) -
     return ReportFiles(*(out / f"{stem}.{k}" for k in ("rrd", "png", "csv", "html")))
 
 
+def test_existing_report_files_are_refused_unless_overwrite(
+    tmp_path: Path, run: Path, episode: Path
+) -> None:
+    app = typer.Typer()
+    report_cmd.register(app)
+    app.command("noop")(lambda: None)
+    csv_file = tmp_path / f"{episode.stem}_attention.csv"
+    csv_file.write_text("an earlier report")
+    args = ["attention-report", str(run), str(episode), "--out", str(tmp_path)]
+    args += ["--flow-steps", "1", "--batch-size", "64"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code != 0 and "exists" in str(res.exception), res.output
+    assert csv_file.read_text() == "an earlier report"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [csv_file.name]  # nothing else written
+    res = CliRunner().invoke(app, [*args, "--overwrite"])
+    assert res.exit_code == 0, res.output
+    assert csv_file.read_text().startswith("step,time_ns")
+    assert len(list(tmp_path.iterdir())) == 4  # the four report files, no temporaries
+
+
 def test_csv_has_one_row_per_step_summing_to_one(report: ReportFiles, episode: Path) -> None:
     with EpisodeReader(episode) as ep:
         action_ns = ep.read_actions().times

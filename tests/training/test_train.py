@@ -246,6 +246,8 @@ def test_closed_loop_rollouts_are_valid_episodes(tmp_path: Path, data: Path) -> 
     assert lo == 0.0 and 0.6 < hi < 0.7  # Wilson interval of 0/2
     saved = json.loads((tmp_path / "sim" / "eval_sim.json").read_text())
     assert saved["successes"] == 0 and len(saved["rollouts"]) == 2
+    for row in saved["rollouts"]:  # task metrics as JSON numbers, not the metadata's text
+        assert isinstance(row["max_depth_mm"], float) and isinstance(row["steps"], int), row
     for r in res.rollouts:
         assert validate_episode(r.path) == []
         with EpisodeReader(r.path) as ep:

@@ -1,0 +1,64 @@
+"""One output policy: an existing target is refused unless --overwrite; files appear whole."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from mitas_cli.main import main
+from mitas_data.errors import UsageError
+from mitas_data.outputs import atomic_output, refuse_existing, temporary_name
+from tests.episode.conftest import write_synthetic
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_synthetic(tmp_path_factory.mktemp("ep") / "ep.mcap", duration_s=0.5).path
+
+
+def test_viz_save_refuses_an_existing_file(
+    episode: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out.rrd"
+    out.write_bytes(b"an earlier recording")
+    assert main(["viz", str(episode), "--save", str(out), "--no-events"]) == 2
+    err = capsys.readouterr().err
+    assert str(out) in err and "exists" in err and "--overwrite" in err
+    assert out.read_bytes() == b"an earlier recording"
+    assert main(["viz", str(episode), "--save", str(out), "--no-events", "--overwrite"]) == 0
+    assert out.read_bytes() != b"an earlier recording" and out.stat().st_size > 1000
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.rrd"]  # no temporary left
+
+
+def test_demo_refuses_a_folder_with_an_earlier_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "episodes").mkdir()
+    (tmp_path / "episodes" / "keep.txt").write_text("earlier results")
+    assert main(["demo", "--out", str(tmp_path), "--train-steps", "0", "--episodes", "1"]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert (tmp_path / "episodes" / "keep.txt").read_text() == "earlier results"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["episodes", "keep.txt"]
+
+
+def test_atomic_output_keeps_the_old_file_until_the_new_one_is_whole(tmp_path: Path) -> None:
+    target = tmp_path / "report.csv"
+    target.write_text("old")
+    with pytest.raises(RuntimeError), atomic_output(target) as tmp:
+        tmp.write_text("half of the new")
+        assert not tmp.name.startswith("report") and tmp.suffix == ".csv"
+        raise RuntimeError("killed while writing")
+    assert target.read_text() == "old"
+    assert not temporary_name(target).exists()
+    with atomic_output(target) as tmp:
+        tmp.write_text("new")
+    assert target.read_text() == "new" and sorted(tmp_path.iterdir()) == [target]
+
+
+def test_refuse_existing(tmp_path: Path) -> None:
+    refuse_existing([tmp_path / "absent", tmp_path], overwrite=False)  # an empty folder is fine
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(UsageError, match="exists"):
+        refuse_existing([tmp_path], overwrite=False)
+    refuse_existing([tmp_path], overwrite=True)
