@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYER = {
     "errors": 0,
     "sensors": 1,
+    "outputs": 1,
     "functional": 2,
     "episode": 2,
     "model": 3,
