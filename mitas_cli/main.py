@@ -13,7 +13,7 @@ import typer
 from rich.markup import escape
 
 from mitas_data import __version__
-from mitas_data.errors import MitasError
+from mitas_data.errors import InterruptedByUserError, MitasError
 
 from . import _console, _help
 from ._console import console, err_console
@@ -93,6 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exit_:
         code = exit_.code
         return code if isinstance(code, int) else (0 if code is None else 1)
+    except InterruptedByUserError as err:
+        err_console.print(f"[yellow]interrupted:[/] {escape(err.render())}", highlight=False)
+        if err.hint:
+            err_console.print(f"[dim]hint:[/] {escape(err.hint)}", highlight=False)
+        return err.exit_code
     except MitasError as err:
         if debug:
             raise

@@ -77,6 +77,13 @@ class UsageError(MitasError):
     exit_code = 2
 
 
+class InterruptedByUserError(MitasError):
+    """The user interrupted a command (Ctrl-C); the message says what was kept and what
+    happened to the work in progress."""
+
+    exit_code = 130
+
+
 class EpisodeError(MitasError):
     """An episode file cannot be read as a mitas episode."""
 

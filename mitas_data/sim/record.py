@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo
-from mitas_data.errors import EpisodeWriteError, SimError
+from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo, partial_path
+from mitas_data.errors import EpisodeWriteError, InterruptedByUserError, SimError
 from mitas_data.sim.config import SimConfig
 from mitas_data.sim.env import Samples, SimEnv, StepResult, make_env
 from mitas_data.sim.tasks import DEFAULT_TASK, TASKS
@@ -246,14 +246,25 @@ def record_sim(
                     "episode exists", path=p, hint="pass --overwrite to replace it"
                 )
     env = make_env(task, seed=seed, config=config)
-    results = []
+    results: list[RecordResult] = []
     for i, p in enumerate(targets):
-        r = record_sim_episode(
-            p, task=task, seed=seed, episode_index=i, overwrite=overwrite, env=env
-        )
-        results.append(r)
-        if progress is not None:
-            progress(i + 1, episodes, r)
+        try:
+            results.append(
+                record_sim_episode(
+                    p, task=task, seed=seed, episode_index=i, overwrite=overwrite, env=env
+                )
+            )
+            if progress is not None:
+                progress(i + 1, episodes, results[-1])
+        except KeyboardInterrupt as err:
+            # a sim episode is re-recorded exactly from its seed: drop the unfinished one
+            partial_path(p).unlink(missing_ok=True)
+            current = "" if len(results) > i else f"; the unfinished {p.name} was removed"
+            raise InterruptedByUserError(
+                f"kept {len(results)} finished episode(s){current}",
+                path=root,
+                hint=f"--seed {seed} --episodes {episodes} --overwrite records them all again",
+            ) from err
     return results
 
 

@@ -62,3 +62,34 @@ def test_refuse_existing(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="exists"):
         refuse_existing([tmp_path], overwrite=False)
     refuse_existing([tmp_path], overwrite=True)
+
+
+def test_ctrl_c_during_sim_recording_keeps_finished_episodes_only(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from mitas_data.episode.validate import validate_episode
+
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "eps"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mitas_cli.main", "record", "--out", str(out), "--episodes", "50"],
+        cwd=root,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 240
+    while not (out / "episode_000001.mcap").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)  # while episode 2 is being recorded
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted:" in err and "finished episode(s)" in err, err
+    names = sorted(p.name for p in out.iterdir())
+    assert not [n for n in names if n.endswith(".partial")], names  # nothing half-written
+    kept = int(err.split("kept ")[1].split()[0])
+    assert kept >= 2 and names == [f"episode_{i:06d}.mcap" for i in range(kept)], (names, err)
+    assert all(validate_episode(out / n) == [] for n in names)
