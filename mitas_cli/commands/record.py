@@ -53,6 +53,17 @@ def record(
         str | None,
         typer.Option(help="Live Rerun view (rig config): 'spawn', 'serve' or a FILE.rrd."),
     ] = None,
+    noise_mm: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="--rig sim: std of Gaussian noise added to the expert's executed dx, dy, dz, "
+            "in mm (DART-style demos; the recorded action stays the expert's).",
+        ),
+    ] = 0.0,
+    noise_deg: Annotated[
+        float, typer.Option(min=0.0, help="--rig sim: the same for dyaw, in degrees.")
+    ] = 0.0,
 ) -> None:
     """Record episodes from a rig (default: the simulated rig).
 
@@ -61,12 +72,14 @@ def record(
     config are recorded live (examples/rigs/dry-run.toml runs on any machine); Ctrl-C finishes
     the current episode cleanly.
     """
+    if rig != "sim" and (noise_mm or noise_deg):
+        raise UsageError("--noise-mm and --noise-deg apply to --rig sim (the sim's expert)")
     if rig != "sim":
         _record_rig(Path(rig), out, episodes, duration, overwrite, keys, view, task)
         return
     if duration is not None or view is not None:
         raise UsageError("--duration and --view apply to a rig config, not to --rig sim")
-    from mitas_data.sim import record_sim
+    from mitas_data.sim import DemoNoise, record_sim
 
     with progress_bar() as bar:
         job = bar.add_task(f"recording {task or 'key_insertion'}", total=episodes)
@@ -76,6 +89,7 @@ def record(
             episodes=episodes,
             seed=seed,
             overwrite=overwrite,
+            noise=DemoNoise(mm=noise_mm, deg=noise_deg),
             progress=lambda *_: bar.advance(job),
         )
     ok = sum(1 for r in results if r.success)

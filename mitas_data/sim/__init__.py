@@ -19,6 +19,7 @@ from mitas_data.sim.tasks import DEFAULT_TASK, TASKS, task_descriptions
 if TYPE_CHECKING:
     from mitas_data.sim.env import STREAM_NAMES, SimEnv, StepResult, make_env
     from mitas_data.sim.record import (
+        DemoNoise,
         RecordResult,
         episode_seed,
         record_sim,
@@ -32,6 +33,7 @@ _LAZY = {
     "SimEnv": "env",
     "StepResult": "env",
     "make_env": "env",
+    "DemoNoise": "record",
     "RecordResult": "record",
     "episode_seed": "record",
     "record_sim": "record",
@@ -52,6 +54,7 @@ __all__ = [
     "SIM_EPOCH_NS",
     "STREAM_NAMES",
     "TASKS",
+    "DemoNoise",
     "RecordResult",
     "SimConfig",
     "SimEnv",

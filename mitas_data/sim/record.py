@@ -6,6 +6,7 @@ epoch, so the same arguments give byte-identical files.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -131,25 +132,62 @@ def write_samples(w: EpisodeWriter, samples: Samples) -> int:
 Actor = Callable[[StepResult], np.ndarray]
 
 
+@dataclass(frozen=True, slots=True)
+class DemoNoise:
+    """DART-style demonstrations: Gaussian noise added to the expert's action before it is
+    executed, while the recorded ``action`` stays the expert's own. The demos then visit (and
+    label the correction of) states a little off the expert's path, which a cloned policy
+    reaches when it errs. Zero noise is the plain expert."""
+
+    mm: float = 0.0  # std of the dx, dy, dz noise, mm
+    deg: float = 0.0  # std of the dyaw noise, degrees
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.mm) and math.isfinite(self.deg)) or min(self.mm, self.deg) < 0:
+            raise SimError(f"demo noise must be finite and >= 0, got {self.mm} mm, {self.deg} deg")
+
+    @property
+    def active(self) -> bool:
+        return self.mm > 0 or self.deg > 0
+
+    def metadata(self) -> dict[str, str]:
+        """Episode metadata keys (none for the plain expert)."""
+        if not self.active:
+            return {}
+        return {"demo_noise_mm": f"{self.mm:g}", "demo_noise_deg": f"{self.deg:g}"}
+
+
 def _run_episode(
     env: SimEnv,
     w: EpisodeWriter | None,
     seed: int,
     act: Actor | None = None,
     max_steps: int | None = None,
+    noise: DemoNoise | None = None,
 ) -> tuple[bool, int, int]:
-    """Reset ``env`` with ``seed`` and run ``act`` (default: the expert) to the end of the
-    episode or ``max_steps``, writing to ``w`` if given. Returns (success, steps, events)."""
+    """Reset ``env`` with ``seed`` and run ``act`` (default: the expert, perturbed by ``noise``
+    with the clean expert action recorded) to the end of the episode or ``max_steps``, writing
+    to ``w`` if given. Returns (success, steps, events)."""
     r = env.reset(seed=seed)
     n_events = 0
     if w is not None:
         n_events += write_samples(w, r.samples)
         w.add_reference("gelsight", env.gelsight_reference())
         w.add_reference("evetac", env.evetac_reference())
+    std = None  # per-dimension noise std in action units (m, rad), or None
+    if noise is not None and noise.active and act is None:
+        std = np.array([noise.mm / 1000.0] * 3 + [math.radians(noise.deg)])
+    lim = np.array([env.config.hard_step_m] * 3 + [env.config.hard_step_rad])
+    rng = np.random.default_rng([seed, 0xDA27])  # the noise: a function of the episode seed
     steps = 0
     while True:
         action = env.expert_action() if act is None else act(r)
-        r = env.step(action)
+        if std is not None:
+            r = env.step(np.clip(action + rng.normal(0.0, std), -lim, lim))
+            t_action, _ = r.samples["action"][0]
+            r.samples["action"][0] = (t_action, np.asarray(action, np.float64))  # the label
+        else:
+            r = env.step(action)
         steps += 1
         if w is not None:
             n_events += write_samples(w, r.samples)
@@ -172,11 +210,13 @@ def record_sim_episode(
     operator: str = "expert:sim",
     max_steps: int | None = None,
     extra: dict[str, str] | None = None,
+    noise: DemoNoise | None = None,
 ) -> RecordResult:
     """Record one episode of ``task`` to ``path``; ``seed`` is the dataset seed.
 
     ``act`` replaces the expert (e.g. a policy in closed loop, ``operator`` then names it);
-    ``max_steps`` cuts the episode short of the task's time limit.
+    ``max_steps`` cuts the episode short of the task's time limit; ``noise`` perturbs the
+    executed expert actions (:class:`DemoNoise`, recorded in the metadata).
     """
     if task not in TASKS:
         raise SimError(f"unknown task {task!r}", hint=f"choose one of: {', '.join(TASKS)}")
@@ -190,7 +230,12 @@ def record_sim_episode(
         robot="sim-4dof",
         rig="sim",
         control_rate_hz=float(cfg.clock.control_rate_hz),
-        extra={"seed": str(ep_seed), "dataset_seed": str(seed), **(extra or {})},
+        extra={
+            "seed": str(ep_seed),
+            "dataset_seed": str(seed),
+            **(noise.metadata() if noise is not None and act is None else {}),
+            **(extra or {}),
+        },
     )
     with EpisodeWriter(
         path,
@@ -199,7 +244,7 @@ def record_sim_episode(
         calibration=calibration(cfg),
         overwrite=overwrite,
     ) as w:
-        success, steps, n_events = _run_episode(env, w, ep_seed, act, max_steps)
+        success, steps, n_events = _run_episode(env, w, ep_seed, act, max_steps, noise)
         metrics = env.metrics()
         w.set_outcome(success=success, extra={**metrics, "steps": str(steps)})
         counts = dict(w.counts)
@@ -228,6 +273,7 @@ def record_sim(
     overwrite: bool = False,
     progress: ProgressFn | None = None,
     config: SimConfig | None = None,
+    noise: DemoNoise | None = None,
 ) -> list[RecordResult]:
     """Record ``episodes`` expert episodes into ``out_dir/episode_000000.mcap`` ...
 
@@ -251,7 +297,13 @@ def record_sim(
         try:
             results.append(
                 record_sim_episode(
-                    p, task=task, seed=seed, episode_index=i, overwrite=overwrite, env=env
+                    p,
+                    task=task,
+                    seed=seed,
+                    episode_index=i,
+                    overwrite=overwrite,
+                    env=env,
+                    noise=noise,
                 )
             )
             if progress is not None:

@@ -47,3 +47,27 @@ def test_same_seed_gives_identical_file_bytes(tmp_path: Path) -> None:
 def test_unknown_task_is_a_sim_error(tmp_path: Path) -> None:
     with pytest.raises(SimError, match="unknown task"):
         record_sim(tmp_path, task="nope", episodes=1)
+
+
+def test_demo_noise_is_executed_while_the_expert_action_is_recorded(tmp_path: Path) -> None:
+    """DART-style demos: the motion differs from the recorded action by noise of the asked
+    size; without noise the recorded action is the motion (z is world-aligned, the EE moves
+    freely before contact)."""
+    from mitas_data.sim import DemoNoise
+
+    def dz_residual(noise: DemoNoise | None) -> tuple[np.ndarray, dict[str, str]]:
+        (r,) = record_sim(tmp_path / str(noise), episodes=1, seed=3, noise=noise)
+        with EpisodeReader(r.path) as ep:
+            poses, acts = ep.read_poses(), ep.read_actions()
+            extra = dict(ep.info.extra)
+        z = poses.position[:, 2]
+        moved = np.diff(z)[: len(acts.delta)]  # poses: one at reset, then one after each step
+        return (moved - acts.delta[: len(moved), 2])[:20] * 1e3, extra  # mm
+
+    clean, clean_extra = dz_residual(None)
+    noisy, noisy_extra = dz_residual(DemoNoise(mm=0.5, deg=0.0))
+    assert np.abs(clean).max() < 1e-6 and "demo_noise_mm" not in clean_extra
+    assert 0.25 < noisy.std() < 1.0, noisy  # 0.5 mm asked
+    assert noisy_extra["demo_noise_mm"] == "0.5" and noisy_extra["demo_noise_deg"] == "0"
+    with pytest.raises(SimError, match="noise"):
+        DemoNoise(mm=-1.0)
