@@ -97,11 +97,16 @@ class WindowCache:
         keep = self.used
         entries = []
         for d in self.root.iterdir():
-            if d.name.startswith(".tmp-") and time.time() - d.stat().st_mtime > 3600:
-                shutil.rmtree(d, ignore_errors=True)  # left by a killed builder
-            elif not d.name.startswith(".") and (d / "done").exists():
-                size = sum(f.stat().st_size for f in d.iterdir())
-                entries.append((d.stat().st_mtime, d, size))
+            # other processes build, rename and remove entries meanwhile: one that vanishes
+            # between the listing and its stat is skipped
+            try:
+                if d.name.startswith(".tmp-") and time.time() - d.stat().st_mtime > 3600:
+                    shutil.rmtree(d, ignore_errors=True)  # left by a killed builder
+                elif not d.name.startswith(".") and (d / "done").exists():
+                    size = sum(f.stat().st_size for f in d.iterdir())
+                    entries.append((d.stat().st_mtime, d, size))
+            except FileNotFoundError:
+                continue
         total = sum(e[2] for e in entries)
         for _, d, size in sorted(entries, key=lambda e: e[0]):
             if total <= self.max_bytes:

@@ -157,6 +157,20 @@ def test_cache_is_bounded(tmp_path: Path):
     assert sorted(p.name.split("-")[0] for p in cdir.iterdir()) == ["ep", "img", "stats"]
 
 
+def test_cache_trim_skips_entries_that_vanish_meanwhile(tmp_path: Path):
+    """Another training's builder renames its temporary entry while this one lists the cache
+    (a second run once died with FileNotFoundError on such an entry); a dangling link is an
+    entry that the listing shows and that is gone when stat'ed."""
+    root = tmp_path / "d"
+    write_episode(root / "e0.mcap", seed=1)
+    cdir = tmp_path / "c"
+    WindowDataset(root, sensors="V", cache_dir=cdir)
+    (cdir / ".tmp-ev-gone-123-abc").symlink_to(tmp_path / "renamed-meanwhile")
+    (cdir / "img-gone").symlink_to(tmp_path / "trashed-meanwhile")
+    ds = WindowDataset(root, sensors="V", cache_dir=cdir)
+    assert len(ds) > 0
+
+
 def test_two_concurrent_builders(tmp_path: Path):
     root = tmp_path / "d"
     for i in range(2):
