@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Annotated
+import warnings
+from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -85,11 +86,25 @@ for module in (
     module.register(app)
 
 
+def _show_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: Any = None,
+    line: str | None = None,
+) -> None:
+    err_console.print(f"[yellow]warning:[/] {escape(str(message))}", highlight=False)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``mitas`` console script; returns the exit code."""
     debug = os.environ.get("MITAS_DEBUG", "") not in ("", "0")
     try:
-        app(args=argv, prog_name="mitas")
+        with warnings.catch_warnings():
+            if not debug:  # one plain line per warning, not Python's file:line form
+                warnings.showwarning = _show_warning
+            app(args=argv, prog_name="mitas")
     except SystemExit as exit_:
         code = exit_.code
         return code if isinstance(code, int) else (0 if code is None else 1)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -165,6 +166,13 @@ def evaluate_sim(
     from mitas_data.sim.record import episode_file_name, episode_seed, record_sim_episode
 
     loaded = load_run(run, device=device)
+    seen = loaded.checkpoint.meta.get("data", {}).get("tasks")
+    if seen and task not in seen:
+        warnings.warn(
+            f"{run}: evaluating on {task!r}, a task this run was never trained on "
+            f"(trained on {', '.join(seen)})",
+            stacklevel=2,
+        )
     env = make_env(task, seed=seed)
     cfg = env.config
     targets = [Path(out) / episode_file_name(i) for i in range(episodes)]

@@ -186,6 +186,17 @@ def validation_loss(
     return float(np.mean(losses))
 
 
+def _tasks(paths: list[Path]) -> list[str]:
+    """The tasks of the training episodes (their metadata), sorted."""
+    from mitas_data.episode import EpisodeReader
+
+    tasks = set()
+    for path in paths:
+        with EpisodeReader(path) as ep:
+            tasks.add(ep.info.task)
+    return sorted(tasks)
+
+
 def _run_meta(config: TrainConfig, train_ds: WindowDataset) -> dict[str, Any]:
     """What every checkpoint of the run records besides the weights."""
     mcfg = config.model_config()
@@ -197,6 +208,7 @@ def _run_meta(config: TrainConfig, train_ds: WindowDataset) -> dict[str, Any]:
         "data": {
             "episodes": [str(p) for p in train_ds.episodes],
             "fingerprint": train_ds.fingerprint(),
+            "tasks": _tasks(train_ds.episodes),
         },
         "windows": train_ds.describe(),
     }

@@ -240,7 +240,8 @@ def test_closed_loop_rollouts_are_valid_episodes(tmp_path: Path, data: Path) -> 
     from mitas_data.evaluation.closed_loop import evaluate_sim
 
     train([data], tmp_path / "run", CFG)
-    res = evaluate_sim(tmp_path / "run", episodes=2, out=tmp_path / "sim", max_steps=12, seed=3)
+    with pytest.warns(UserWarning, match="never trained on.*trained on synthetic"):
+        res = evaluate_sim(tmp_path / "run", episodes=2, out=tmp_path / "sim", max_steps=12, seed=3)
     assert res.episodes == 2 and res.successes == 0  # an untrained policy does not insert a key
     lo, hi = res.ci95
     assert lo == 0.0 and 0.6 < hi < 0.7  # Wilson interval of 0/2
