@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from mitas_data.episode.validate import episode_files
-from mitas_data.errors import UsageError
 from mitas_data.export import export_lerobot
 
 from .._console import console, progress_bar
@@ -36,9 +35,7 @@ def lerobot(
 ) -> None:
     """Export episodes as a LeRobot v3.0 dataset (parquet, mp4, meta/info.json, stats); raw
     events and native rates do not go (see docs/export.md)."""
-    files = episode_files(episodes)
-    if not files:
-        raise UsageError(f"no episode files under {', '.join(map(str, episodes))}")
+    files = episode_files(episodes, required=True)
     chosen = [s.strip() for s in streams.split(",") if s.strip()] if streams is not None else None
     with progress_bar() as progress:
         task = progress.add_task("episodes", total=len(files))

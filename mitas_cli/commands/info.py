@@ -24,7 +24,7 @@ def info(
     ] = False,
 ) -> None:
     """Summarise episodes: streams with counts, rates and times, and the metadata."""
-    for path in episode_files(paths):
+    for path in episode_files(paths, required=True):
         summary = summarize_episode(path)
         if as_json:
             print(json.dumps(summary.to_json()))

@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from mitas_data.episode.validate import ValidationOptions, episode_files, validate_episode
-from mitas_data.errors import UsageError
 
 from .._console import console, err_console
 
@@ -28,9 +27,7 @@ def validate(
     ] = False,
 ) -> None:
     """Check episodes; print each problem on its own line naming file, stream and time."""
-    files = episode_files(paths)
-    if not files:
-        raise UsageError(f"no episode files under {', '.join(map(str, paths))}")
+    files = episode_files(paths, required=True)
     opts = ValidationOptions(
         rate_tolerance=rate_tolerance, gap_periods=gap_periods, min_gap_s=min_gap, decode=not quick
     )

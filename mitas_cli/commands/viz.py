@@ -33,7 +33,7 @@ def viz(
     outcome, laid out by a default blueprint (one tab per episode)."""
     from mitas_data.viz import VizConfig, visualize
 
-    files = episode_files(paths)
+    files = episode_files(paths, required=True)
     cfg = VizConfig(events=events, event_bin_ns=round(event_bin_ms * 1e6))
     with progress_bar() as bar:
         job = bar.add_task("logging episodes", total=len(files))

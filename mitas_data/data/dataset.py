@@ -45,6 +45,7 @@ from mitas_data.data.cache import (
 from mitas_data.data.stats import NormStats, compute_stats
 from mitas_data.data.windows import WindowConfig
 from mitas_data.episode.spec import EVENT_FRAME_NEUTRAL
+from mitas_data.episode.validate import no_episode_files
 from mitas_data.errors import DataError, MissingStreamError
 from mitas_data.functional import (
     action_chunks,
@@ -82,7 +83,7 @@ def find_episodes(paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str
         else:
             raise DataError("no such episode file or folder", path=p)
     if not found:
-        raise DataError(f"no episode files (*.mcap) in {', '.join(map(str, items))}")
+        raise no_episode_files([Path(raw) for raw in items])
     return sorted(found)
 
 

@@ -29,7 +29,7 @@ from isal.isal_zlib import crc32
 from mcap.records import Attachment, Channel, DataEnd, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from ..errors import MitasError, format_time_ns
+from ..errors import MitasError, UsageError, format_time_ns
 from . import codec
 from .index import RawMessage
 from .integrity import check_attachment
@@ -101,20 +101,31 @@ class ValidationOptions:
     decode: bool = True
 
 
-def episode_files(paths: Iterable[str | Path]) -> list[Path]:
+def episode_files(paths: Iterable[str | Path], *, required: bool = False) -> list[Path]:
     """Expand files and folders (recursively) into episode files, sorted per argument.
 
     Unfinished ``.mcap.partial`` files are included so that they are reported, not missed.
+    With ``required``, finding none is a :func:`no_episode_files` error.
     """
+    given = [Path(raw) for raw in paths]
     out: list[Path] = []
-    for raw in paths:
-        path = Path(raw)
+    for path in given:
         if path.is_dir():
             found = [*path.rglob("*.mcap"), *path.rglob(f"*.mcap{PARTIAL_SUFFIX}")]
-            out.extend(sorted(found))
+            out.extend(sorted(p for p in found if p.is_file()))
         else:
             out.append(path)
+    if required and not out:
+        raise no_episode_files(given)
     return out
+
+
+def no_episode_files(paths: Iterable[Path]) -> UsageError:
+    """The one error (and wording) of every command given folders without episodes."""
+    return UsageError(
+        f"no episode files (*.mcap) under {', '.join(map(str, paths)) or 'the given paths'}",
+        hint="give episode files, or folders that hold them",
+    )
 
 
 def validate_episode(
