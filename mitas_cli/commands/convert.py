@@ -89,7 +89,12 @@ def convert(
     ],
     out: Annotated[
         Path | None,
-        typer.Option("-o", "--out", help="Output folder (with --inspect: the map file to write)."),
+        typer.Option(
+            "-o",
+            "--out",
+            help="Output folder (required unless --inspect; with --inspect: the map file to "
+            "write).",
+        ),
     ] = None,
     map_file: Annotated[
         Path | None, typer.Option("--map", help="TOML map: streams, topics, per-stream options.")

@@ -26,7 +26,11 @@ def windows(
     window_ms: Annotated[float, typer.Option(help="Observation window length, ms.")] = 60.0,
     horizon: Annotated[int, typer.Option(help="Action chunk length H.")] = 16,
     event_scale: Annotated[
-        float, typer.Option(help="Value of one event in a stacked frame.")
+        float,
+        typer.Option(
+            help="Value of one event in a stacked frame.",
+            show_default=f"{WindowConfig().event_scale:.4g} = 1/17",
+        ),
     ] = WindowConfig().event_scale,
     start_policy: Annotated[
         str, typer.Option(help="Episode start: 'repeat' first frames or 'drop' early steps.")

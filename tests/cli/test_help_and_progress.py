@@ -37,6 +37,7 @@ def test_help_has_metavars_not_python_types(
     usage = next(line for line in text.splitlines() if "Usage:" in line)
     assert "{" not in usage, usage  # arguments as PATH..., not {paths}...
     assert "see the list above" not in text
+    assert not re.search(r"\d\.\d{7,}", text), re.search(r"\d\.\d{7,}", text)  # rounded
 
 
 def test_help_names_paths_and_counts(capsys: pytest.CaptureFixture[str]) -> None:
