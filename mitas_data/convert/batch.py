@@ -62,6 +62,8 @@ def source_paths(paths: Iterable[Path]) -> list[Path]:
             if not found:
                 raise UsageError(f"no bags or event files under {p}")
             out += found
+        elif not p.exists():
+            raise UsageError("no such bag or event file", path=p)
         else:
             out.append(p)
     return out

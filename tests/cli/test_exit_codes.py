@@ -34,3 +34,12 @@ def test_no_episode_files_is_one_usage_error_everywhere(
         assert f"no episode files (*.mcap) under {d}" in err.replace("\n", ""), (args, err)
         assert "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == [name]  # nothing written
+
+
+def test_convert_names_a_missing_source(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    missing = tmp_path / "nope.bag"
+    assert main(["convert", str(missing), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err.replace("\n", "") and "no such bag or event file" in err
+    assert "no streams mapped" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing written
