@@ -72,6 +72,8 @@ def record(
     config are recorded live (examples/rigs/dry-run.toml runs on any machine); Ctrl-C finishes
     the current episode cleanly.
     """
+    if out.exists() and not out.is_dir():
+        raise UsageError("--out is the folder for the episode files, and this is a file", path=out)
     if rig != "sim" and (noise_mm or noise_deg):
         raise UsageError("--noise-mm and --noise-deg apply to --rig sim (the sim's expert)")
     if rig != "sim":

@@ -23,11 +23,14 @@ def windows(
     evetac_source: Annotated[
         str, typer.Option(help="Evetac input: 'events' (raw, binned) or 'frames'.")
     ] = "events",
-    window_ms: Annotated[float, typer.Option(help="Observation window length, ms.")] = 60.0,
-    horizon: Annotated[int, typer.Option(help="Action chunk length H.")] = 16,
+    window_ms: Annotated[
+        float, typer.Option(min=0.1, help="Observation window length, ms.")
+    ] = 60.0,
+    horizon: Annotated[int, typer.Option(min=1, help="Action chunk length H.")] = 16,
     event_scale: Annotated[
         float,
         typer.Option(
+            min=1e-6,
             help="Value of one event in a stacked frame.",
             show_default=f"{WindowConfig().event_scale:.4g} = 1/17",
         ),

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -30,7 +31,7 @@ from rosbags.typesys.store import Typestore
 
 from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo
 from mitas_data.episode.codec import bounded_log_time
-from mitas_data.episode.spec import STREAMS
+from mitas_data.episode.spec import PROFILE, STREAMS
 from mitas_data.episode.validate import validate_episode
 from mitas_data.episode.writer import partial_path
 from mitas_data.errors import DataError, EpisodeWriteError, MitasError
@@ -87,11 +88,24 @@ def _bag_path(bag: Path) -> Path:
     return bag
 
 
+def _mcap_profile(path: Path) -> str | None:
+    """The profile of an MCAP file's header, or None for anything else."""
+    try:
+        with open(path, "rb") as f:
+            return str(make_reader(f).get_header().profile)
+    except Exception:  # not MCAP, truncated, ...: let the bag reader say what it is
+        return None
+
+
 def open_bag(bag: Path) -> AnyReader:
     """An opened AnyReader; missing or corrupt bags raise :class:`DataError`."""
     path = _bag_path(Path(bag))
     if not path.exists():
         raise DataError("no such bag", path=bag)
+    if path.is_file() and _mcap_profile(path) == PROFILE:
+        raise DataError(
+            "is a mitas episode already; nothing to convert", path=bag, hint="mitas info FILE"
+        )
     try:
         reader = AnyReader([path], default_typestore=typestore(ros2=path.suffix != ".bag"))
         reader.open()

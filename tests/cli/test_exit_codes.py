@@ -43,3 +43,24 @@ def test_convert_names_a_missing_source(tmp_path: Path, capsys: pytest.CaptureFi
     assert str(missing) in err.replace("\n", "") and "no such bag or event file" in err
     assert "no streams mapped" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing written
+
+
+def test_user_facing_names_in_messages(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.episode.conftest import write_synthetic
+
+    ep = write_synthetic(tmp_path / "ep.mcap", duration_s=0.5).path
+    notes = tmp_path / "notes.mcap"
+    notes.write_text("my notes")
+    cases = [
+        (["windows", str(ep), "--window-ms", "-5"], "--window-ms"),  # not 'window_ns'
+        (["record", "--out", str(notes)], "folder for the episode files"),  # not a .partial
+        (["convert", str(ep), "--inspect"], "is a mitas episode already"),  # not 'ros2'
+    ]
+    for args, needle in cases:
+        code = main(args)
+        out = capsys.readouterr()
+        text = (out.out + out.err).replace("\n", "")
+        assert code == 2 or (args[0] == "convert" and code == 1), (args, code, text)
+        assert needle in text and "Traceback" not in text, (args, text)
+        assert "window_ns" not in text and ".partial" not in text and "ros2" not in text
+    assert notes.read_text() == "my notes"
