@@ -1,22 +1,32 @@
-"""Does tactile sensing help? The tiny MiTaS preset trained on V, V+G and V+G+E, measured in sim.
+"""The sensor ablation in the sim: MiTaS policies trained by ``mitas train`` on V, V+G, V+G+E
+and co-trained V+G, each measured closed-loop by ``mitas eval --sim``.
 
-One command (about 25 min on a shared 2-core CPU, 1 torch thread)::
+One command (about 70 minutes on a 2-core CPU for V, V+G and V+G+E, two jobs at 1 torch
+thread; the table of docs/evidence/key_insertion-dart)::
 
-    PYTHONPATH=. .venv/bin/python examples/evidence.py --out docs/evidence
+    PYTHONPATH=. .venv/bin/python examples/evidence.py --task key_insertion \
+        --noise-mm 0.2 --noise-deg 0.3 --train-episodes 400 --heldout 30 --steps 2500 \
+        --variants V,V+G,V+G+E
 
-Steps, all on the simulated ``key_insertion`` task and deterministic for ``--seed``:
+Every stage is one of the project's own commands, run as a subprocess (``--jobs`` at a time,
+each with ``--threads 1``), so the table is what a user gets from the same commands:
 
-1. record ``--train-episodes`` expert episodes for training and ``--heldout`` more (another
-   dataset seed) for the offline evaluation;
-2. train the tiny preset once per sensor set, same seed, same steps, same options
-   (:data:`mitas_cli.pipeline.DEMO_TRAIN_OPTIONS`, i.e. the ``examples/train_tiny.toml`` recipe);
-3. held-out action MSE (normalised [-1, 1] and physical units) of each against predicting the
-   training statistics' mean action and against the vision-only model;
-4. ``--rollouts`` closed-loop rollouts per model on the same reset seeds (paired), success with a
-   95 % Wilson interval.
+1. ``mitas record`` the training demonstrations, in pieces of :data:`PIECE` episodes whose
+   reset seeds are ``seed + k * 500000`` (never reused below), and ``--heldout`` more episodes
+   (seed ``seed + 100003``) for the offline metrics and the probe;
+2. ``mitas train`` once per variant with the recipe ``--config`` (``examples/train_evidence.toml``),
+   the same training seed for all;
+3. ``mitas eval RUN --sim`` on ``--rollouts`` resets from seed ``seed + 777000`` (the same resets
+   for every variant, none of them a training reset), ``mitas eval RUN --data`` on the held-out
+   episodes, and ``mitas probe RUN --data`` (how well each sensor's features give the in-hand
+   pose);
+4. each run's newest checkpoint is copied, weights and metadata only, to
+   ``OUT/<task>/<variant>/`` with its metrics and results, so that
+   ``mitas eval OUT/<task>/<variant> --sim --episodes N --seed S`` reproduces the rate.
 
-Writes ``results.json`` (after every stage, so a partial run still reports), ``README.md`` (the
-tables) and ``loss_curves.png`` under ``--out``; episodes and runs go under ``--work``.
+Writes ``OUT/<task>/results.json`` (after every stage, so a partial run still reports),
+``README.md`` (the tables) and ``loss_curves.png``. ``--reuse`` keeps finished recordings, runs
+and evaluations of the same options; work files go under ``--work``.
 """
 
 from __future__ import annotations
@@ -24,111 +34,95 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import os
+import shutil
+import subprocess
 import sys
+import threading
 import time
+import tomllib
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+#: Variant name -> (deployed sensor set, co-trained with Evetac).
+VARIANTS: dict[str, tuple[str, bool]] = {
+    "V": ("V", False),
+    "V+G": ("V+G", False),
+    "V+G+E": ("V+G+E", False),
+    "V+G-cotrain": ("V+G", True),
+}
+#: Rough relative training cost per step (measured on one thread), to start the longest first.
+COST = {"V": 1.0, "V+G": 2.0, "V+G+E": 4.0, "V+G-cotrain": 3.0}
+PIECE = 200  # episodes per recording job
 DIMS = ("dx", "dy", "dz", "dyaw")
-SENSOR_SETS = ("V", "V+G", "V+G+E")
-TASK = "key_insertion"
+_print_lock = threading.Lock()
 
 
 def _log(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+    with _print_lock:
+        print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def mean_action_mse(run: Path, data: list[Path]) -> dict[str, dict[str, float]]:
-    """MSE of always predicting the run's training-statistics mean action, over the masked chunk
-    steps that :func:`mitas_data.evaluation.offline.evaluate_offline` scores (normalised and m²,
-    rad²)."""
-    from mitas_data.data.dataset import WindowDataset
-    from mitas_data.evaluation.runs import load_run
-    from mitas_data.functional import minmax_normalize, minmax_unnormalize
-
-    loaded = load_run(run)
-    ds = WindowDataset(data, sensors="V", config=loaded.window, stats=loaded.stats)
-    a = loaded.stats.action
-    mean_n = minmax_normalize(a.mean, a.min, a.max).astype(np.float64)
-    mean_p = minmax_unnormalize(mean_n, a.min, a.max).astype(np.float64)
-    sum_n, sum_p, count = np.zeros(4), np.zeros(4), 0.0
-    for b0 in range(0, len(ds), 256):
-        b = ds.batch(list(range(b0, min(len(ds), b0 + 256))), shared=False)
-        y = b["action"].numpy().astype(np.float64)
-        m = b["action_mask"].numpy()[..., None].astype(np.float64)
-        y_p = minmax_unnormalize(y, a.min, a.max).astype(np.float64)
-        sum_n += (((y - mean_n) ** 2) * m).sum(axis=(0, 1))
-        sum_p += (((y_p - mean_p) ** 2) * m).sum(axis=(0, 1))
-        count += float(m.sum())
-    c = max(count, 1.0)
-    return {
-        "mse_normalised": {d: float(v / c) for d, v in zip(DIMS, sum_n, strict=True)},
-        "mse_physical": {d: float(v / c) for d, v in zip(DIMS, sum_p, strict=True)},
-    }
+def _mitas(args: Sequence[str], log: Path) -> float:
+    """Run ``mitas ARGS`` (this interpreter's package), output to ``log``; seconds taken."""
+    cmd = [sys.executable, "-c", "from mitas_cli.main import main; main()", *map(str, args)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    t = time.perf_counter()
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "w") as fh:
+        fh.write("$ mitas " + " ".join(map(str, args)) + "\n")
+        fh.flush()
+        rc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env).returncode
+    if rc != 0:
+        raise RuntimeError(f"mitas {' '.join(map(str, args[:2]))} failed (exit {rc}); see {log}")
+    return time.perf_counter() - t
 
 
-def zero_noise_mse(
-    run: Path, data: list[Path], *, steps: int = 10
-) -> tuple[dict[str, float], list[float]]:
-    """Normalised action MSE when the flow is integrated from x0 = 0 instead of N(0, I) noise:
-    a deterministic decode near the centre of the learned distribution, which separates what the
-    model knows from the variance a single random sample adds (the MSE of one sample of a perfect
-    model is the mean baseline's *plus* the conditional variance). Also the mean over dimensions
-    per held-out episode, for paired comparisons."""
-    import torch
-
-    from mitas_data.data.dataset import WindowDataset, to_model_batch
-    from mitas_data.evaluation.runs import load_run
-
-    loaded = load_run(run)
-    ds = WindowDataset(data, sensors=loaded.sensors, config=loaded.window, stats=loaded.stats)
-    cfg = loaded.policy.config
-    total, count = np.zeros(4), 0.0
-    ep_sum, ep_count = np.zeros(len(ds.episodes)), np.zeros(len(ds.episodes))
-    for b0 in range(0, len(ds), 64):
-        b = ds.batch(list(range(b0, min(len(ds), b0 + 64))), shared=False)
-        obs = to_model_batch(b, torch.device("cpu"))
-        x0 = torch.zeros(len(b["action"]), cfg.horizon, cfg.action_dim)
-        pred = loaded.policy.sample(obs, steps=steps, noise=x0).numpy().astype(np.float64)
-        y = b["action"].numpy().astype(np.float64)
-        m = b["action_mask"].numpy()[..., None].astype(np.float64)
-        sq = ((pred - y) ** 2) * m
-        total += sq.sum(axis=(0, 1))
-        count += float(m.sum())
-        np.add.at(ep_sum, b["episode"].numpy(), sq.sum(axis=(1, 2)) / 4)
-        np.add.at(ep_count, b["episode"].numpy(), m.sum(axis=(1, 2)))
-    per_dim = {d: float(v / max(count, 1.0)) for d, v in zip(DIMS, total, strict=True)}
-    return per_dim, [float(v) for v in ep_sum / np.maximum(ep_count, 1.0)]
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of k successes in n trials."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
 
 
 def loss_curve(run: Path) -> dict[str, list[float]]:
     """Training loss (mean per block of steps) and validation losses from ``metrics.jsonl``."""
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     losses = np.array([r["loss"] for r in rows])
-    block = max(1, len(losses) // 20)
+    block = max(1, len(losses) // 40)
     n = len(losses) // block * block
     means = losses[:n].reshape(-1, block).mean(axis=1) if n else losses
     val = [(r["step"], r["val_loss"]) for r in rows if "val_loss" in r]
-    sps = [r["samples_per_s"] for r in rows[1:]] or [0.0]
+    sps = [r["samples_per_s"] for r in rows[1:] if "samples_per_s" in r] or [0.0]
+    batch = json.loads((run / "config.json").read_text())["batch_size"]
+    train_s = sum(batch / r["samples_per_s"] for r in rows if r.get("samples_per_s"))
     return {
         "block_steps": [float(block * (i + 1)) for i in range(len(means))],
         "train_loss": [float(v) for v in means],
         "val_steps": [float(s) for s, _ in val],
         "val_loss": [float(v) for _, v in val],
         "median_samples_per_s": [float(np.median(sps))],
+        "train_s": [float(train_s)],  # from the per-step rates: the time spent in steps
     }
 
 
 def plot_curves(curves: dict[str, dict[str, list[float]]], path: Path) -> None:
-    """Loss curves of every model as a PNG drawn with OpenCV (no matplotlib here)."""
+    """Loss curves of every variant as a PNG drawn with OpenCV (log loss axis)."""
     import cv2
 
-    w, h, pad = 720, 420, 50
+    w, h, pad = 760, 440, 56
     img = np.full((h, w, 3), 255, np.uint8)
     colours = {"V": (200, 80, 0), "V+G": (0, 150, 0), "V+G+E": (0, 0, 220)}
+    colours["V+G-cotrain"] = (160, 0, 160)
     xs = [x for c in curves.values() for x in c["block_steps"] + c["val_steps"]]
     ys = [y for c in curves.values() for y in c["train_loss"] + c["val_loss"]]
     if not xs:
@@ -137,7 +131,7 @@ def plot_curves(curves: dict[str, dict[str, list[float]]], path: Path) -> None:
     y_lo, y_hi = float(np.log10(max(min(ys), 1e-6))), float(np.log10(max(max(ys), 1e-6)))
     y_hi = y_hi if y_hi > y_lo else y_lo + 1
 
-    def pt(x: float, y: float) -> tuple[int, int]:  # y: a loss, drawn on a log axis
+    def pt(x: float, y: float) -> tuple[int, int]:
         ly = float(np.log10(max(y, 1e-6)))
         return (
             int(pad + (w - 2 * pad) * x / x_max),
@@ -148,9 +142,9 @@ def plot_curves(curves: dict[str, dict[str, list[float]]], path: Path) -> None:
     for frac in (0.0, 0.5, 1.0):
         y = float(10 ** (y_lo + frac * (y_hi - y_lo)))
         cv2.putText(img, f"{y:.3f}", (2, pt(0, y)[1] + 4), 0, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, f"step {int(x_max)}", (w - pad - 60, h - pad + 18), 0, 0.4, (0, 0, 0), 1)
-    title = "flow-matching loss, log scale (solid: train, dots: val)"
-    cv2.putText(img, title, (pad, pad - 12), 0, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, f"step {int(x_max)}", (w - pad - 70, h - pad + 18), 0, 0.4, (0, 0, 0), 1)
+    title = "flow-matching loss, log scale (solid: train, dots: validation)"
+    cv2.putText(img, title, (pad, pad - 14), 0, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     for k, (name, c) in enumerate(curves.items()):
         col = colours.get(name, (90, 90, 90))
         line = [pt(x, y) for x, y in zip(c["block_steps"], c["train_loss"], strict=True)]
@@ -158,142 +152,8 @@ def plot_curves(curves: dict[str, dict[str, list[float]]], path: Path) -> None:
             cv2.line(img, a, b, col, 2, cv2.LINE_AA)
         for x, y in zip(c["val_steps"], c["val_loss"], strict=True):
             cv2.circle(img, pt(x, y), 4, col, -1, cv2.LINE_AA)
-        cv2.putText(img, name, (w - pad - 70, pad + 20 + 18 * k), 0, 0.5, col, 1, cv2.LINE_AA)
+        cv2.putText(img, name, (w - pad - 110, pad + 20 + 18 * k), 0, 0.5, col, 1, cv2.LINE_AA)
     cv2.imwrite(str(path), img)
-
-
-def _plain(o: Any) -> Any:
-    """JSON fallback for numpy scalars and paths."""
-    return o.item() if hasattr(o, "item") else str(o)
-
-
-def _fmt(x: float) -> str:
-    return f"{x:.4f}"
-
-
-def write_readme(res: dict[str, Any], path: Path) -> None:
-    """The tables of ``results.json`` as markdown, with the command that made them."""
-    p = res["params"]
-    lines = [
-        "# Evidence: does tactile sensing help the tiny MiTaS policy in the sim?",
-        "",
-        f"Task `{TASK}`, {p['train_episodes']} training episodes (of which "
-        f"{p['val_fraction']:.0%} are held out for the validation loss), {p['heldout']} held-out "
-        f"episodes for the offline metrics, tiny preset, {p['steps']} steps at batch "
-        f"{p['batch_size']} (lr {p['lr_policy']:g}/{p['lr_encoder']:g}), seed {p['seed']}, "
-        f"{p['rollouts']} closed-loop rollouts per model on the same reset seeds "
-        f"(n_act {p['n_act']}). Machine: {p['machine']}. Status: **{res['status']}**.",
-        "",
-        "Reproduce (one command; "
-        + (
-            f"{res['timings']['total'] / 60:.0f} min here"
-            if "total" in res.get("timings", {})
-            else "about 25 min on a shared 2-core CPU"
-        )
-        + "; `--reuse` keeps finished runs and rollouts):",
-        "",
-        "```",
-        res["command"],
-        "```",
-        "",
-    ]
-    off = res.get("offline", {})
-    if off:
-        base = res.get("mean_baseline", {}).get("mse_normalised", {})
-        v_only = off.get("V", {}).get("mse_normalised", {})
-        lines += [
-            "## Held-out action MSE (normalised units, [-1, 1]; lower is better)",
-            "",
-            "| predictor | " + " | ".join(DIMS) + " | mean | vs mean action | vs V |",
-            "|---|" + "---|" * (len(DIMS) + 3),
-        ]
-        rows = ([("mean action (train stats)", base)] if base else []) + [
-            (f"tiny {k}", v["mse_normalised"]) for k, v in off.items()
-        ]
-        rows += [
-            (f"tiny {k}, decoded from x0 = 0", v["mse_normalised_zero_noise"])
-            for k, v in off.items()
-            if "mse_normalised_zero_noise" in v
-        ]
-        b_avg = float(np.mean(list(base.values()))) if base else float("nan")
-        v_avg = float(np.mean(list(v_only.values()))) if v_only else float("nan")
-        v_zero = off.get("V", {}).get("mse_normalised_zero_noise", {})
-        z_avg = float(np.mean(list(v_zero.values()))) if v_zero else float("nan")
-        for name, m in rows:
-            ref = z_avg if name.endswith("x0 = 0") else v_avg
-            avg = float(np.mean(list(m.values())))
-            lines.append(
-                f"| {name} | "
-                + " | ".join(_fmt(m[d]) for d in DIMS)
-                + f" | {_fmt(avg)} | {avg / b_avg:.2f}× | {avg / ref:.2f}× |"
-            )
-        lines.append("")
-    sim = res.get("closed_loop", {})
-    if sim:
-        lines += [
-            f"## Closed-loop success on `{TASK}` (95 % Wilson interval)",
-            "",
-            "| policy | successes | rate | 95 % CI | entered | max depth mm | abs yaw err ° "
-            "| yaw err / in-hand yaw | rim catches | steps |",
-            "|---|---|---|---|---|---|---|---|---|---|",
-        ]
-        exp = res.get("expert_success_heldout")
-        if exp:
-            lines.append(
-                f"| expert (privileged, held-out recordings) | {exp[0]}/{exp[1]} | "
-                f"{exp[0] / exp[1]:.0%} | | | | | | | |"
-            )
-        for k, v in sim.items():
-            lo, hi = v["ci95"]
-            lines.append(
-                f"| tiny {k} | {v['successes']}/{v['episodes']} | {v['success_rate']:.0%} | "
-                f"[{lo:.0%}, {hi:.0%}] | {v.get('entered_fraction', float('nan')):.0%} | "
-                f"{v.get('max_depth_mm_mean', float('nan')):.2f} | "
-                f"{v.get('abs_yaw_error_deg_mean', float('nan')):.1f} | "
-                f"{v.get('yaw_error_vs_in_hand_yaw_slope', float('nan')):.2f} | "
-                f"{v.get('rim_catches_mean', float('nan')):.1f} | "
-                f"{v.get('steps_mean', float('nan')):.0f} |"
-            )
-        lines.append("")
-    curves = res.get("curves", {})
-    if curves:
-        lines += [
-            "## Training",
-            "",
-            "| model | first loss block | last loss block | val losses | samples/s | train s |",
-            "|---|---|---|---|---|---|",
-        ]
-        for k, c in curves.items():
-            vals = ", ".join(f"{v:.3f}" for v in c["val_loss"])
-            lines.append(
-                f"| {k} | {c['train_loss'][0]:.3f} | {c['train_loss'][-1]:.3f} | {vals} | "
-                f"{c['median_samples_per_s'][0]:.0f} | {res['timings'].get('train_' + k, 0):.0f} |"
-            )
-        lines += ["", "![loss curves](loss_curves.png)", ""]
-    if res.get("notes"):
-        lines += ["## Reading", "", *res["notes"], ""]
-    if (path.parent / "ANALYSIS.md").exists():
-        lines += ["Interpretation and caveats: [ANALYSIS.md](ANALYSIS.md).", ""]
-    path.write_text("\n".join(lines))
-
-
-def _record(folder: Path, episodes: int, seed: int) -> list[int]:
-    """Record ``episodes`` expert episodes into ``folder`` (kept when a previous run of the same
-    seed made them); [successes, episodes]."""
-    from mitas_data.episode import EpisodeReader
-    from mitas_data.sim import record_sim
-
-    files = sorted(folder.glob("*.mcap"))
-    stamp = folder / "dataset_seed.txt"
-    if len(files) == episodes and stamp.exists() and stamp.read_text() == str(seed):
-        wins = 0
-        for f in files:
-            with EpisodeReader(f) as ep:
-                wins += bool(ep.success)
-        return [wins, episodes]
-    rec = record_sim(folder, task=TASK, episodes=episodes, seed=seed, overwrite=True)
-    stamp.write_text(str(seed))
-    return [sum(bool(r.success) for r in rec), len(rec)]
 
 
 def rollout_summary(rollouts: list[dict[str, Any]]) -> dict[str, float]:
@@ -311,213 +171,437 @@ def rollout_summary(rollouts: list[dict[str, Any]]) -> dict[str, float]:
         "yaw_error_vs_in_hand_yaw_slope": slope,
         "steps_mean": mean("steps"),
         "max_depth_mm_mean": mean("max_depth_mm"),
-        "entered_fraction": mean("max_depth_mm", lambda v: float(v) > 0),
         "abs_yaw_error_deg_mean": mean("yaw_error_deg", lambda v: abs(float(v))),
         "rim_catches_mean": mean("rim_catches"),
     }
+
+
+def _count(folder: Path) -> int:
+    return len(list(folder.glob("*.mcap"))) if folder.is_dir() else 0
+
+
+def _expected_config(
+    recipe: Path, sensors: str, cotrain: bool, steps: int | None, seed: int
+) -> Any:
+    """The TrainConfig ``mitas train --config recipe`` resolves for one variant."""
+    from mitas_data.training.config import TrainConfig
+
+    given: dict[str, Any] = {"sensors": sensors, "cotrain": cotrain, "seed": seed}
+    if steps is not None:
+        given["steps"] = steps
+    return TrainConfig.from_toml(recipe, **given)
+
+
+def _describe(m: Any) -> str:
+    """The measured model in words, fusion layers included (the tiny preset has none)."""
+    fusion = (
+        f"{m.fusion_depth} fusion layer(s)"
+        if m.fusion_depth
+        else "no fusion layers (fusion_depth 0: the DiT head cross-attends to every sensor's "
+        "stem tokens directly)"
+    )
+    return f"MiTaS, tiny preset: width {m.dim}, {m.heads} heads, DiT depth {m.depth}, " + fusion
 
 
 def _trained(run: Path, cfg: Any) -> bool:
     """Whether ``run`` holds a finished run of exactly ``cfg``."""
     from mitas_data.training.checkpoint import latest_checkpoint
 
-    cfg_path = run / "config.json"
+    cfg_path, metrics = run / "config.json", run / "metrics.jsonl"
     if not cfg_path.exists() or json.loads(cfg_path.read_text()) != cfg.to_dict():
         return False
-    metrics = run / "metrics.jsonl"
     if latest_checkpoint(run) is None or not metrics.exists():
         return False
-    last = metrics.read_text().strip().splitlines()[-1]
-    return bool(json.loads(last)["step"] == cfg.steps)
+    return bool(json.loads(metrics.read_text().strip().splitlines()[-1])["step"] == cfg.steps)
+
+
+def _stamped(path: Path, stamp: dict[str, Any]) -> bool:
+    s = path.with_name(path.name + ".stamp.json")
+    return path.exists() and s.exists() and json.loads(s.read_text()) == stamp
+
+
+def _stamp(path: Path, stamp: dict[str, Any]) -> None:
+    path.with_name(path.name + ".stamp.json").write_text(json.dumps(stamp))
+
+
+def write_readme(res: dict[str, Any], path: Path) -> None:
+    """The tables of ``results.json`` as markdown, with the command that made them."""
+    p = res["params"]
+    total = res.get("timings", {}).get("total")
+    estimated = res.get("timings", {}).get("total_estimated")
+    lines = [
+        f"# Sensor ablation in the sim: `{p['task']}`",
+        "",
+        f"Model: {p['model']}. Trained by `mitas train` with "
+        f"[`{p['recipe']}`]({os.path.relpath(p['recipe_path'], path.parent)}) on "
+        f"{p['train_episodes']} expert demonstrations (reset seeds {p['train_seeds']}; "
+        f"{p['val_fraction']:.0%} of them held out for the validation loss), {p['steps']} steps at "
+        f"batch {p['batch_size']}, lr {p['lr_policy']:g} (head) / {p['lr_encoder']:g} (encoder), "
+        f"training seed {p['train_seed']}. Closed loop: `mitas eval RUN --sim` on "
+        f"{p['rollouts']} resets from seed {p['rollout_seed']} (the same for every variant, none "
+        f"used in training), n_act {p['n_act']}, K = 10 Euler steps. Machine: {p['machine']}. "
+        f"Status: **{res['status']}**.",
+        "",
+    ]
+    if p.get("demo_noise"):
+        n = p["demo_noise"]
+        lines += [
+            f"**Demonstrations with DART-style noise** (`mitas record --noise-mm {n['mm']:g} "
+            f"--noise-deg {n['deg']:g}`): the expert's executed action is perturbed by Gaussian "
+            f"noise (std {n['mm']:g} mm per axis, {n['deg']:g}° in yaw) while its own action is "
+            "recorded, so the demos show corrections from slightly-off states. This uses the "
+            "privileged expert beyond plain cloning of its clean path, and is reported apart "
+            "from the plain-demo table.",
+            "",
+        ]
+    lines += [
+        "Reproduce (one command"
+        + (f"; {total / 60:.0f} min here" if total else "")
+        + (
+            f"; about {estimated / 60:.0f} min here: the recording plus the stages' command "
+            f"time shared by {p['jobs']} jobs, with other work on the machine"
+            if estimated and not total
+            else ""
+        )
+        + "; `--reuse` keeps finished stages):",
+        "",
+        "```",
+        res["command"],
+        "```",
+        "",
+    ]
+    sim = res.get("closed_loop", {})
+    if sim:
+        lines += [
+            "## Closed-loop success (95 % Wilson interval)",
+            "",
+            "| variant | successes | rate | 95 % CI | abs yaw err ° | yaw err / in-hand yaw "
+            "| rim catches | steps |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        exp = res.get("expert_success")
+        if exp:
+            lines.append(
+                f"| expert (privileged; training demos) | {exp[0]}/{exp[1]} | "
+                f"{exp[0] / exp[1]:.0%} | | | | | |"
+            )
+        for k, v in sim.items():
+            lo, hi = v["ci95"]
+            lines.append(
+                f"| {k} | {v['successes']}/{v['episodes']} | {v['success_rate']:.0%} | "
+                f"[{lo:.0%}, {hi:.0%}] | {v['abs_yaw_error_deg_mean']:.1f} | "
+                f"{v['yaw_error_vs_in_hand_yaw_slope']:.2f} | {v['rim_catches_mean']:.2f} | "
+                f"{v['steps_mean']:.0f} |"
+            )
+        lines.append("")
+    off = res.get("offline", {})
+    if off:
+        lines += [
+            f"## Held-out action MSE ({p['heldout']} episodes; normalised units, [-1, 1])",
+            "",
+            "| variant | " + " | ".join(DIMS) + " | mean |",
+            "|---|" + "---|" * (len(DIMS) + 1),
+        ]
+        for k, m in off.items():
+            vals = [m["mse_normalised"][d] for d in DIMS]
+            lines.append(
+                f"| {k} | " + " | ".join(f"{v:.4f}" for v in vals) + f" | {np.mean(vals):.4f} |"
+            )
+        lines.append("")
+    probe = res.get("probe", {})
+    if probe:
+        lines += [
+            "## Probe: is the in-hand pose in each sensor's features? (`mitas probe`)",
+            "",
+            "Ridge regression of each held-out episode's privileged in-hand pose, cross-validated "
+            "over episodes: held-out R² (rms error) at the model input, after the sensor's stem, "
+            "and in the conditioning tokens the head attends to.",
+            "",
+            "| variant | sensor | level | u (mm) | v (mm) | yaw (°) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for k, rep in probe.items():
+            for sensor, levels in rep["scores"].items():
+                for level, by_t in levels.items():
+                    cells = [
+                        f"{by_t[t]['r2']:.2f} ({by_t[t]['rms']:.2f})"
+                        for t in ("in_hand_u_mm", "in_hand_v_mm", "in_hand_yaw_deg")
+                    ]
+                    lines.append(f"| {k} | {sensor} | {level} | " + " | ".join(cells) + " |")
+        lines.append("")
+    curves = res.get("curves", {})
+    if curves:
+        lines += [
+            "## Training",
+            "",
+            "| variant | parameters | first loss block | last loss block | validation losses "
+            "| samples/s (median) | minutes in steps |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for k, c in curves.items():
+            vals = ", ".join(f"{v:.3f}" for v in c["val_loss"])
+            lines.append(
+                f"| {k} | {res.get('parameters', {}).get(k, 0):,} | {c['train_loss'][0]:.3f} | "
+                f"{c['train_loss'][-1]:.3f} | {vals} | {c['median_samples_per_s'][0]:.0f} | "
+                f"{c['train_s'][0] / 60:.0f} |"
+            )
+        lines += ["", "![loss curves](loss_curves.png)", ""]
+    if res.get("notes"):
+        lines += ["## Reading", "", *res["notes"], ""]
+    analysis = path.parent / "ANALYSIS.md"
+    if analysis.exists():
+        lines += [
+            "Interpretation, caveats and the measurements behind the recipe: "
+            "[ANALYSIS.md](ANALYSIS.md).",
+            "",
+        ]
+    path.write_text("\n".join(lines))
 
 
 def reading(res: dict[str, Any]) -> list[str]:
-    """Plain statements of what the numbers show (no interpretation beyond the intervals)."""
+    """Plain statements of what the intervals show."""
     notes = []
-    base = res.get("mean_baseline", {}).get("mse_normalised")
-    off = res.get("offline", {})
-    if base and off:
-        b = float(np.mean(list(base.values())))
-        for k, v in off.items():
-            sampled = float(np.mean(list(v["mse_normalised"].values())))
-            zero = float(np.mean(list(v.get("mse_normalised_zero_noise", {"-": np.nan}).values())))
-            notes.append(
-                f"- {k}: held-out MSE {sampled:.4f} with a random flow sample "
-                f"({sampled / b:.2f}× the mean-action predictor's {b:.4f}), "
-                f"{zero:.4f} decoding from x0 = 0 ({zero / b:.2f}×)."
-            )
-    ref = off.get("V", {}).get("zero_noise_per_episode")
-    for k, v in off.items():
-        mine = v.get("zero_noise_per_episode")
-        if k == "V" or not ref or not mine:
-            continue
-        better = sum(a < b for a, b in zip(mine, ref, strict=True))
-        notes.append(
-            f"- {k} vs V, decoded from x0 = 0, per held-out episode: lower MSE on "
-            f"{better}/{len(ref)} episodes."
-        )
     sim = res.get("closed_loop", {})
-    if len(sim) > 1 and "V" in sim:
-        lo_v, hi_v = sim["V"]["ci95"]
-        for k, v in sim.items():
-            if k == "V":
-                continue
-            lo, hi = v["ci95"]
-            overlap = not (lo > hi_v or hi < lo_v)
-            verdict = "overlap (no significant difference at this N)" if overlap else "differ"
-            notes.append(
-                f"- closed loop {k} {v['successes']}/{v['episodes']} vs V "
-                f"{sim['V']['successes']}/{sim['V']['episodes']}: the 95 % intervals "
-                + verdict
-                + "."
-            )
+    for a, b in itertools.combinations(sim, 2):
+        (lo_a, hi_a), (lo_b, hi_b) = sim[a]["ci95"], sim[b]["ci95"]
+        if lo_a > hi_b or lo_b > hi_a:
+            hi_name, lo_name = (a, b) if lo_a > hi_b else (b, a)
+            verdict = f"do not overlap: {hi_name} is above {lo_name}"
+        else:
+            verdict = "overlap (no significant difference at this N)"
+        notes.append(f"- {a} vs {b}: the 95 % intervals " + verdict + ".")
     return notes
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="key_insertion")
     ap.add_argument("--out", type=Path, default=Path("docs/evidence"))
     ap.add_argument("--work", type=Path, default=Path("runs/evidence"))
-    ap.add_argument("--train-episodes", type=int, default=40)
-    ap.add_argument("--heldout", type=int, default=10)
-    ap.add_argument("--steps", type=int, default=600)
-    ap.add_argument("--rollouts", type=int, default=30)
+    ap.add_argument("--config", type=Path, default=Path("examples/train_evidence.toml"))
+    ap.add_argument("--train-episodes", type=int, default=600)
+    ap.add_argument("--heldout", type=int, default=50)
+    ap.add_argument("--steps", type=int, default=None, help="override the recipe's steps")
+    ap.add_argument("--rollouts", type=int, default=50)
     ap.add_argument("--n-act", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0, help="seeds the episodes and the rollouts")
-    ap.add_argument("--train-seed", type=int, default=None, help="training seed (default --seed)")
-    ap.add_argument("--sensors", default=",".join(SENSOR_SETS))
+    ap.add_argument("--seed", type=int, default=0, help="seeds the recordings and the rollouts")
+    ap.add_argument("--train-seed", type=int, default=0)
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--jobs", type=int, default=2, help="commands run at once (1 thread each)")
+    ap.add_argument("--reuse", action="store_true", help="keep finished stages of same options")
     ap.add_argument(
-        "--reuse", action="store_true", help="keep finished runs and rollouts of the same options"
+        "--noise-mm",
+        type=float,
+        default=0.0,
+        help="DART-style demos: noise std on the expert's executed dx, dy, dz (mm); the "
+        "results go to OUT/<task>-dart",
     )
-    ap.add_argument(
-        "--threads", type=int, default=1, help="torch threads (1: fastest on a shared 2-core box)"
-    )
+    ap.add_argument("--noise-deg", type=float, default=0.0, help="the same for dyaw (degrees)")
     args = ap.parse_args(argv)
-    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    dart = args.noise_mm > 0 or args.noise_deg > 0
+    noise_args = ["--noise-mm", args.noise_mm, "--noise-deg", args.noise_deg] if dart else []
     import torch
 
-    torch.set_num_threads(args.threads)
-    from mitas_cli.pipeline import DEMO_TRAIN_OPTIONS
-    from mitas_data.evaluation.closed_loop import evaluate_sim
-    from mitas_data.evaluation.offline import evaluate_offline
-    from mitas_data.evaluation.runs import load_run
-    from mitas_data.training.config import TrainConfig
-    from mitas_data.training.loop import train
+    from mitas_data.training.checkpoint import copy_for_inference
 
-    out, work = args.out, args.work
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        ap.error(f"unknown variant(s) {unknown}; choose from {list(VARIANTS)}")
+    recipe = tomllib.loads(args.config.read_text())
+    name = f"{args.task}-dart" if dart else args.task
+    out, work = args.out / name, args.work / name
     out.mkdir(parents=True, exist_ok=True)
-    previous: dict[str, float] = {}
+    previous: dict[str, Any] = {}
     if args.reuse and (out / "results.json").exists():
-        previous = json.loads((out / "results.json").read_text()).get("timings", {})
-    train_seed = args.seed if args.train_seed is None else args.train_seed
-    options = {**DEMO_TRAIN_OPTIONS, "steps": args.steps, "seed": train_seed}
-    options.update(val_fraction=0.1, val_every=max(1, args.steps // 6))
-    options.update(checkpoint_every=args.steps)
+        previous = json.loads((out / "results.json").read_text())
+    n_pieces = math.ceil(args.train_episodes / PIECE)
+    pieces = [
+        (work / "episodes" / "train" / f"seed_{args.seed + k * 500_000}", args.seed + k * 500_000)
+        for k in range(n_pieces)
+    ]
+    sizes = [min(PIECE, args.train_episodes - k * PIECE) for k in range(n_pieces)]
+    held = work / "episodes" / "heldout"
+    rollout_seed = args.seed + 777_000
+    cfg0 = _expected_config(args.config, "V+G+E", False, args.steps, args.train_seed)
     res: dict[str, Any] = {
         "status": "running",
-        "command": "PYTHONPATH=. nice -n 10 .venv/bin/python examples/evidence.py "
+        "command": "PYTHONPATH=. .venv/bin/python examples/evidence.py "
         + " ".join(a for a in (argv if argv is not None else sys.argv[1:]) if a != "--reuse"),
         "params": {
-            "task": TASK,
+            "task": args.task,
+            "recipe": args.config.name,
+            "recipe_path": str(args.config),  # as given, relative to the working folder
+            "model": _describe(cfg0.model_config()),
             "train_episodes": args.train_episodes,
+            "train_seeds": ", ".join(
+                f"{s}–{s + n - 1}" for (_, s), n in zip(pieces, sizes, strict=True)
+            ),
             "heldout": args.heldout,
-            "steps": args.steps,
+            "heldout_seeds": f"{args.seed + 100_003}–{args.seed + 100_003 + args.heldout - 1}",
+            "steps": cfg0.steps,
             "rollouts": args.rollouts,
+            "rollout_seed": rollout_seed,
             "n_act": args.n_act,
             "seed": args.seed,
-            "train_seed": train_seed,
-            "threads": args.threads,
+            "train_seed": args.train_seed,
+            "demo_noise": {"mm": args.noise_mm, "deg": args.noise_deg} if dart else None,
+            "jobs": args.jobs,
             "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, "
-            f"{args.threads} torch thread(s)",
-            **{k: options[k] for k in ("batch_size", "lr_policy", "lr_encoder", "val_fraction")},
+            f"{args.jobs} job(s) at 1 torch thread, load average at start "
+            f"{os.getloadavg()[0]:.1f}",
+            **{k: recipe.get(k) for k in ("batch_size", "lr_policy", "lr_encoder")},
+            "val_fraction": cfg0.val_fraction,
         },
         "timings": {},
+        "closed_loop": {},
+        "offline": {},
+        "probe": {},
+        "curves": {},
+        "parameters": {},
     }
+    if args.reuse:  # stages reused below keep the time they took when they ran
+        res["timings"].update(
+            {k: v for k, v in previous.get("timings", {}).items() if not k.startswith("total")}
+        )
+    lock = threading.Lock()
 
     def save() -> None:
-        (out / "results.json").write_text(json.dumps(res, indent=2, default=_plain))
-        write_readme(res, out / "README.md")
+        with lock:
+            (out / "results.json").write_text(json.dumps(res, indent=2))
+            write_readme(res, out / "README.md")
+
+    def timed(key: str, seconds: float) -> None:
+        with lock:
+            res["timings"][key] = seconds
 
     t0 = time.perf_counter()
-    train_dir, held_dir = work / "episodes" / "train", work / "episodes" / "heldout"
-    _log(f"recording {args.train_episodes} + {args.heldout} episodes")
-    res["expert_success_train"] = _record(train_dir, args.train_episodes, args.seed)
-    res["expert_success_heldout"] = _record(held_dir, args.heldout, args.seed + 100_003)
+
+    def record(folder: Path, seed: int, n: int) -> None:
+        if args.reuse and _count(folder) == n:
+            return
+        _log(f"recording {n} episodes (seed {seed}) into {folder}")
+        shutil.rmtree(folder, ignore_errors=True)
+        log = work / "logs" / f"record_{folder.name}.log"
+        rec = ["record", "--out", folder, "--task", args.task, "--episodes", n, "--seed", seed]
+        _mitas([*rec, *noise_args], log)
+
+    jobs = [(f, s, n) for (f, s), n in zip(pieces, sizes, strict=True)]
+    jobs.append((held, args.seed + 100_003, args.heldout))
+    with ThreadPoolExecutor(args.jobs) as pool:
+        list(pool.map(lambda j: record(*j), jobs))
     res["timings"]["record"] = time.perf_counter() - t0
-    if args.reuse and "record" in previous:
-        res["timings"]["record"] = previous["record"]
+    if args.reuse and "record" in previous.get("timings", {}):
+        res["timings"]["record"] = previous["timings"]["record"]
+    wins = total = 0
+    from mitas_data.episode import EpisodeReader
+
+    for folder, _ in pieces:
+        for f in sorted(folder.glob("*.mcap")):
+            with EpisodeReader(f) as ep:
+                wins, total = wins + bool(ep.success), total + 1
+    res["expert_success"] = [wins, total]
     save()
-    held_files = sorted(held_dir.glob("*.mcap"))
-    res["offline"], res["closed_loop"], res["curves"] = {}, {}, {}
-    for sensors in args.sensors.split(","):
-        run = work / f"run_{sensors.replace('+', '')}"
-        cfg = TrainConfig.from_dict({**options, "sensors": sensors})
-        t = time.perf_counter()
+
+    def variant(name: str) -> None:
+        sensors, cotrain = VARIANTS[name]
+        run = work / "runs" / name
+        cfg = _expected_config(args.config, sensors, cotrain, args.steps, args.train_seed)
+        logs = work / "logs"
         if args.reuse and _trained(run, cfg):
-            _log(f"reusing the trained {sensors} run {run}")
-            res["timings"][f"train_{sensors}"] = previous.get(f"train_{sensors}", float("nan"))
+            _log(f"{name}: reusing the trained run {run}")
+            timed(f"train_{name}", previous.get("timings", {}).get(f"train_{name}", float("nan")))
         else:
-            _log(f"training {sensors} for {args.steps} steps")
-            train([train_dir], run, cfg, force=True)
-            res["timings"][f"train_{sensors}"] = time.perf_counter() - t
-        res["curves"][sensors] = loss_curve(run)
-        res.setdefault("parameters", {})[sensors] = load_run(run).policy.count_parameters()
-        plot_curves(res["curves"], out / "loss_curves.png")
-        if "mean_baseline" not in res:
-            res["mean_baseline"] = mean_action_mse(run, held_files)
-        t = time.perf_counter()
-        _log(f"offline eval {sensors}")
-        off = evaluate_offline(run, held_files, seed=args.seed, out=run / "eval_offline.json")
-        res["offline"][sensors] = {
-            "windows": off.windows,
-            "mse_normalised": off.normalised,
-            "mse_physical": off.physical,
+            _log(f"{name}: training {cfg.steps} steps")
+            train_args = ["train", *[f for f, _ in pieces], "--out", run, "--config", args.config]
+            train_args += ["--sensors", sensors, "--seed", args.train_seed, "--threads", 1]
+            train_args += ["--force"] + (["--cotrain"] if cotrain else [])
+            if args.steps is not None:
+                train_args += ["--steps", args.steps]
+            timed(f"train_{name}", _mitas(train_args, logs / f"train_{name}.log"))
+        from mitas_data.evaluation.runs import load_run
+
+        with lock:
+            res["curves"][name] = loss_curve(run)
+            res["parameters"][name] = load_run(run).policy.count_parameters()["total"]
+            plot_curves(dict(res["curves"]), out / "loss_curves.png")
+        save()
+        sim_dir = run / "eval_sim"
+        stamp = {
+            "episodes": args.rollouts,
+            "seed": rollout_seed,
+            "n_act": args.n_act,
+            "task": args.task,
+            "steps": cfg.steps,
         }
-        zero, per_episode = zero_noise_mse(run, held_files)
-        res["offline"][sensors]["mse_normalised_zero_noise"] = zero
-        res["offline"][sensors]["zero_noise_per_episode"] = per_episode
-        res["timings"][f"offline_{sensors}"] = time.perf_counter() - t
+        summary = sim_dir / "eval_sim.json"
+        if not (args.reuse and _stamped(summary, stamp)):
+            _log(f"{name}: {args.rollouts} closed-loop rollouts")
+            ev = ["eval", run, "--sim", "--task", args.task, "--episodes", args.rollouts]
+            ev += ["--seed", rollout_seed, "--n-act", args.n_act, "--threads", 1]
+            ev += ["--out", sim_dir, "--overwrite"]
+            timed(f"rollouts_{name}", _mitas(ev, logs / f"eval_sim_{name}.log"))
+            _stamp(summary, stamp)
+        js = json.loads(summary.read_text())
+        js["run"] = f"{out.name}/{name}"  # no local paths in what is committed
+        rollouts = js.pop("rollouts", [])
+        js.update(rollout_summary(rollouts))
+        with lock:
+            res["closed_loop"][name] = js
+        _log(f"{name}: {js['successes']}/{js['episodes']} successes")
         save()
-        res["notes"] = reading(res)
+        offline = run / "eval_offline.json"
+        stamp = {"heldout": args.heldout, "steps": cfg.steps}
+        if not (args.reuse and _stamped(offline, stamp)):
+            ev = ["eval", run, "--data", held, "--seed", args.seed, "--threads", 1]
+            timed(f"offline_{name}", _mitas([*ev, "--out", offline], logs / f"offline_{name}.log"))
+            _stamp(offline, stamp)
+        probe = run / "probe.json"
+        if not (args.reuse and _stamped(probe, stamp)):
+            pr = ["probe", run, "--data", held, "--out", probe]
+            timed(f"probe_{name}", _mitas(pr, logs / f"probe_{name}.log"))
+            _stamp(probe, stamp)
+        off = json.loads(offline.read_text())
+        with lock:
+            res["offline"][name] = {k: off[k] for k in ("mse_normalised", "mse_physical")}
+            rep = json.loads(probe.read_text())
+            res["probe"][name] = {k: rep[k] for k in ("episodes", "windows", "folds", "scores")}
+            res["notes"] = reading(res)
+        dest = out / name
+        shutil.rmtree(dest, ignore_errors=True)
+        copy_for_inference(run, dest, extra=("metrics.jsonl",))
+        # no local paths in what is committed
+        local = [{**r, "path": Path(str(r.get("path", ""))).name} for r in rollouts]
+        sim_js = {**js, "run": f"{out.name}/{name}", "rollouts": local}
+        (dest / "eval_sim.json").write_text(json.dumps(sim_js, indent=2))
+        (dest / "eval_offline.json").write_text(json.dumps(res["offline"][name], indent=2))
+        (dest / "probe.json").write_text(json.dumps(res["probe"][name], indent=2))
         save()
-        if args.rollouts <= 0:
-            continue
-        t = time.perf_counter()
-        _log(f"rollouts {sensors}: offline mse {np.mean(list(off.normalised.values())):.4f}")
-        stamp = {"episodes": args.rollouts, "seed": args.seed + 7, "n_act": args.n_act}
-        summary, stamp_path = run / "eval_sim" / "eval_sim.json", run / "eval_sim" / "stamp.json"
-        if (
-            args.reuse
-            and summary.exists()
-            and stamp_path.exists()
-            and (json.loads(stamp_path.read_text()) == stamp)
-        ):
-            _log(f"reusing the rollouts of {sensors}")
-            js = json.loads(summary.read_text())
-            res["timings"][f"rollouts_{sensors}"] = previous.get(f"rollouts_{sensors}", 0.0)
-        else:
-            evaluate_sim(
-                run,
-                task=TASK,
-                episodes=args.rollouts,
-                out=run / "eval_sim",
-                seed=args.seed + 7,
-                n_act=args.n_act,
-                overwrite=True,
-            )
-            stamp_path.write_text(json.dumps(stamp))
-            js = json.loads(summary.read_text())
-            res["timings"][f"rollouts_{sensors}"] = time.perf_counter() - t
-        js.update(rollout_summary(js.pop("rollouts")))
-        res["closed_loop"][sensors] = js
-        _log(f"{sensors}: {js['successes']}/{js['episodes']} successes")
-        res["notes"] = reading(res)
-        save()
+
+    order = sorted(variants, key=lambda v: -COST[v])
+    with ThreadPoolExecutor(args.jobs) as pool:
+        for f in [pool.submit(variant, v) for v in order]:
+            f.result()
+    # table rows in the paper's order, whatever order they finished in
+    for key in ("closed_loop", "offline", "probe", "curves"):
+        res[key] = {v: res[key][v] for v in variants if v in res[key]}
+    res["notes"] = reading(res)
     res["status"] = "complete"
-    stages = [v for k, v in res["timings"].items() if k != "total"]
-    res["timings"]["total"] = float(np.nansum(stages)) if args.reuse else time.perf_counter() - t0
+    for v, c in res["curves"].items():  # a stage reused without a timing: its time in steps
+        if math.isnan(res["timings"].get(f"train_{v}", math.nan)):
+            res["timings"][f"train_{v}"] = c["train_s"][0]
+    stages = [v for k, v in res["timings"].items() if k not in ("total", "total_estimated")]
+    if args.reuse:  # no wall clock: the stages' command time shared by the jobs
+        res["timings"].pop("total", None)
+        res["timings"]["total_estimated"] = float(
+            res["timings"].get("record", 0.0)
+            + (np.nansum(stages) - res["timings"].get("record", 0.0)) / args.jobs
+        )
+    else:
+        res["timings"]["total"] = time.perf_counter() - t0
     save()
-    _log(f"done in {res['timings']['total']:.0f} s; results in {out / 'results.json'}")
+    took = res["timings"].get("total", res["timings"].get("total_estimated", 0.0))
+    _log(f"done: {took / 60:.0f} min; results in {out / 'results.json'}")
     return 0
 
 
