@@ -62,11 +62,11 @@ def make_artefacts(work: Path, run: Path | None) -> tuple[Path, Path, Path]:
     os.environ.setdefault("MITAS_CACHE_DIR", str(work / "cache"))
     ep, ep2 = record_sim(work / "data", episodes=2, seed=0)
     rrd = work / "episodes.rrd"
-    visualize([ep.path, ep2.path], save=rrd)
+    visualize([ep.path, ep2.path], save=rrd, overwrite=True)
     if run is None:
         run = work / "run"
         train([ep.path], run, TrainConfig(steps=20, batch_size=8, val_fraction=0.0))
-    files = attention_report(run, ep.path, work / "report", AttentionConfig())
+    files = attention_report(run, ep.path, work / "report", AttentionConfig(), overwrite=True)
     return rrd, files.rrd, files.html
 
 

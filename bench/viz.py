@@ -142,7 +142,7 @@ def main() -> None:
             f"  (made in {time.perf_counter() - t0:.1f} s; pinned to CPU {cpu}, {args.clock} clock)"
         )
         rrd = d / "long.rrd"
-        t_viz, _ = best_of(args.repeat, lambda: visualize([ep], save=rrd))
+        t_viz, _ = best_of(args.repeat, lambda: visualize([ep], save=rrd, overwrite=True))
         rrd_size = rrd.stat().st_size
         t_ref, _ = best_of(args.repeat, lambda: decode_all(ep))
         print(f"viz:            {t_viz:6.2f} s   ({dur / t_viz:5.1f}x real time)")
