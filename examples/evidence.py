@@ -498,8 +498,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = _expected_config(args.config, sensors, cotrain, args.steps, args.train_seed)
         logs = work / "logs"
         if args.reuse and _trained(run, cfg):
-            _log(f"{name}: reusing the trained run {run}")
-            timed(f"train_{name}", previous.get("timings", {}).get(f"train_{name}", float("nan")))
+            _log(f"{name}: reusing the trained run {run}")  # its timing: kept from before
         else:
             _log(f"{name}: training {cfg.steps} steps")
             train_args = ["train", *[f for f, _ in pieces], "--out", run, "--config", args.config]

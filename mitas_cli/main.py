@@ -108,16 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exit_:
         code = exit_.code
         return code if isinstance(code, int) else (0 if code is None else 1)
-    except InterruptedByUserError as err:
-        err_console.print(f"[yellow]interrupted:[/] {escape(err.render())}", highlight=False)
-        if err.hint:
-            err_console.print(f"[dim]hint:[/] {escape(err.hint)}", highlight=False)
-        return err.exit_code
     except MitasError as err:
-        if debug:
+        interrupted = isinstance(err, InterruptedByUserError)  # Ctrl-C: says what was kept
+        if debug and not interrupted:
             raise
+        label = "[yellow]interrupted:[/]" if interrupted else "[bold red]error:[/]"
         # messages are plain text: escape them, or "mitas[franka]" would read as rich markup
-        err_console.print(f"[bold red]error:[/] {escape(err.render())}", highlight=False)
+        err_console.print(f"{label} {escape(err.render())}", highlight=False)
         if err.hint:
             err_console.print(f"[dim]hint:[/] {escape(err.hint)}", highlight=False)
         return err.exit_code

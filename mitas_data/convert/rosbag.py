@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -31,10 +30,11 @@ from rosbags.typesys.store import Typestore
 
 from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo
 from mitas_data.episode.codec import bounded_log_time
+from mitas_data.episode.reader import read_header
 from mitas_data.episode.spec import PROFILE, STREAMS
 from mitas_data.episode.validate import validate_episode
 from mitas_data.episode.writer import partial_path
-from mitas_data.errors import DataError, EpisodeWriteError, MitasError
+from mitas_data.errors import DataError, EpisodeWriteError, MitasError, NotAnEpisodeError
 
 from . import messages as m
 from .events import (
@@ -89,11 +89,12 @@ def _bag_path(bag: Path) -> Path:
 
 
 def _mcap_profile(path: Path) -> str | None:
-    """The profile of an MCAP file's header, or None for anything else."""
+    """The profile of an MCAP file's header, or None for anything else (the bag reader then
+    says what it is)."""
     try:
         with open(path, "rb") as f:
-            return str(make_reader(f).get_header().profile)
-    except Exception:  # not MCAP, truncated, ...: let the bag reader say what it is
+            return str(read_header(path, f).profile)
+    except (NotAnEpisodeError, OSError):
         return None
 
 

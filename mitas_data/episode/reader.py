@@ -140,10 +140,10 @@ def check_format_version(version: str, *, path: Path) -> tuple[int, int]:
     return major, minor
 
 
-def open_summary(path: Path, f: IO[bytes]) -> tuple[Summary, int, dict[str, dict[str, str]]]:
-    """Open an MCAP file of the mitas profile: its summary (footer offsets and summary CRC
-    checked first, :func:`~.integrity.check_footer`), where the summary starts (the end of the
-    data section) and the metadata records by name, mapping failures to errors."""
+def read_header(path: Path, f: IO[bytes]) -> Header:
+    """The MCAP header record of ``f`` (read from its start), whatever its profile;
+    ``NotAnEpisodeError`` for a file that is not MCAP or whose header is unreadable."""
+    f.seek(0)
     head = f.read(len(MCAP_MAGIC))
     if head != MCAP_MAGIC:
         raise NotAnEpisodeError("not an MCAP file (bad magic bytes)", path=path)
@@ -154,6 +154,14 @@ def open_summary(path: Path, f: IO[bytes]) -> tuple[Summary, int, dict[str, dict
         raise NotAnEpisodeError(f"unreadable MCAP header: {err}", path=path) from err
     if not isinstance(header, Header):
         raise NotAnEpisodeError("no MCAP header record after the magic bytes", path=path)
+    return header
+
+
+def open_summary(path: Path, f: IO[bytes]) -> tuple[Summary, int, dict[str, dict[str, str]]]:
+    """Open an MCAP file of the mitas profile: its summary (footer offsets and summary CRC
+    checked first, :func:`~.integrity.check_footer`), where the summary starts (the end of the
+    data section) and the metadata records by name, mapping failures to errors."""
+    header = read_header(path, f)
     if header.profile != PROFILE:
         raise NotAnEpisodeError(
             f"MCAP profile is {header.profile!r}, not {PROFILE!r}",
