@@ -243,6 +243,16 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
             "from the plain-demo table.",
             "",
         ]
+        if n.get("kick_rate"):
+            lines += [
+                f"**Kicks** (`--kick-rate {n['kick_rate']:g} --kick-mm {n['kick_mm']:g} "
+                f"--kick-deg {n['kick_deg']:g}`): at each step, with probability "
+                f"{n['kick_rate']:g}, one more perturbation of std {n['kick_mm']:g} mm (dy, dz) "
+                f"and {n['kick_deg']:g}° (dyaw), so the demos show the expert recovering from "
+                "clear lateral and yaw errors at every stage of the approach, not only in the "
+                "first steps of an episode.",
+                "",
+            ]
     lines += [
         "Reproduce (one command"
         + (f"; {total / 60:.0f} min here" if total else "")
@@ -328,10 +338,10 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
             "|---|---|---|---|---|---|---|",
         ]
         for k, c in curves.items():
-            vals = ", ".join(f"{v:.3f}" for v in c["val_loss"])
+            val_s = ", ".join(f"{v:.3f}" for v in c["val_loss"])
             lines.append(
                 f"| {k} | {res.get('parameters', {}).get(k, 0):,} | {c['train_loss'][0]:.3f} | "
-                f"{c['train_loss'][-1]:.3f} | {vals} | {c['median_samples_per_s'][0]:.0f} | "
+                f"{c['train_loss'][-1]:.3f} | {val_s} | {c['median_samples_per_s'][0]:.0f} | "
                 f"{c['train_s'][0] / 60:.0f} |"
             )
         lines += ["", "![loss curves](loss_curves.png)", ""]
@@ -386,9 +396,28 @@ def main(argv: list[str] | None = None) -> int:
         "results go to OUT/<task>-dart",
     )
     ap.add_argument("--noise-deg", type=float, default=0.0, help="the same for dyaw (degrees)")
+    ap.add_argument(
+        "--kicks",
+        default="",
+        metavar="RATE,MM,DEG",
+        help="rare large perturbations of the demos (mitas record --kick-rate/--kick-mm/"
+        "--kick-deg); the results go to OUT/<task>-kicks",
+    )
     args = ap.parse_args(argv)
-    dart = args.noise_mm > 0 or args.noise_deg > 0
-    noise_args = ["--noise-mm", args.noise_mm, "--noise-deg", args.noise_deg] if dart else []
+    kicks = [float(x) for x in args.kicks.split(",")] if args.kicks else []
+    if kicks and len(kicks) != 3:
+        ap.error("--kicks takes RATE,MM,DEG")
+    dart = args.noise_mm > 0 or args.noise_deg > 0 or bool(kicks)
+    noise_args: list[Any] = (
+        ["--noise-mm", args.noise_mm, "--noise-deg", args.noise_deg] if dart else []
+    )
+    demo_noise: dict[str, float] | None = (
+        {"mm": args.noise_mm, "deg": args.noise_deg} if dart else None
+    )
+    if kicks:
+        noise_args += ["--kick-rate", kicks[0], "--kick-mm", kicks[1], "--kick-deg", kicks[2]]
+        demo_noise = {**(demo_noise or {}), "kick_rate": kicks[0], "kick_mm": kicks[1]}
+        demo_noise["kick_deg"] = kicks[2]
     import torch
 
     from mitas_data.training.checkpoint import copy_for_inference
@@ -398,7 +427,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown variant(s) {unknown}; choose from {list(VARIANTS)}")
     recipe = tomllib.loads(args.config.read_text())
-    name = f"{args.task}-dart" if dart else args.task
+    name = f"{args.task}-kicks" if kicks else f"{args.task}-dart" if dart else args.task
     out, work = args.out / name, args.work / name
     out.mkdir(parents=True, exist_ok=True)
     previous: dict[str, Any] = {}
@@ -434,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
             "n_act": args.n_act,
             "seed": args.seed,
             "train_seed": args.train_seed,
-            "demo_noise": {"mm": args.noise_mm, "deg": args.noise_deg} if dart else None,
+            "demo_noise": demo_noise,
             "jobs": args.jobs,
             "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, "
             f"{args.jobs} job(s) at 1 torch thread, load average at start "

@@ -108,6 +108,13 @@ class EpisodeWriteError(MitasError):
     """An episode cannot be written (output exists, folder unwritable, bad sample)."""
 
 
+class OutputExistsError(EpisodeWriteError, UsageError):
+    """An output already exists and replacing it was not asked for (``--overwrite``): a usage
+    mistake (exit code 2), and nothing was written."""
+
+    exit_code = 2
+
+
 class SimError(MitasError):
     """The simulated rig was asked for something it cannot do (unknown task, bad step)."""
 

@@ -1,7 +1,8 @@
 """The one output policy of every command that writes files.
 
 * An existing target is refused unless the caller passes ``overwrite`` (``--overwrite``):
-  :func:`refuse_existing` raises one :class:`~mitas_data.errors.UsageError` naming it.
+  :func:`refuse_existing` raises one :class:`~mitas_data.errors.OutputExistsError` (a usage
+  error, exit code 2) naming it.
 * A file is written under a temporary name beside its target and renamed into place only when
   complete (:func:`atomic_output`), so a failure or an interrupt never leaves a file that looks
   finished, and an earlier file survives until its replacement is whole.
@@ -14,11 +15,11 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from mitas_data.errors import UsageError
+from mitas_data.errors import OutputExistsError
 
 
 def refuse_existing(targets: Iterable[Path], *, overwrite: bool) -> None:
-    """Raise ``UsageError`` for the first of ``targets`` that exists, unless ``overwrite``.
+    """Raise ``OutputExistsError`` for the first of ``targets`` that exists, unless ``overwrite``.
 
     A folder counts as existing when it holds anything."""
     if overwrite:
@@ -28,7 +29,7 @@ def refuse_existing(targets: Iterable[Path], *, overwrite: bool) -> None:
         if target.is_dir() and not any(target.iterdir()):
             continue
         if target.exists():
-            raise UsageError(
+            raise OutputExistsError(
                 "exists; nothing was written", path=target, hint="pass --overwrite to replace it"
             )
 

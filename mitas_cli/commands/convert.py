@@ -92,8 +92,8 @@ def convert(
         typer.Option(
             "-o",
             "--out",
-            help="Output folder (required unless --inspect; with --inspect: the map file to "
-            "write).",
+            help="Output folder, or FILE.mcap for a single source (required unless --inspect; "
+            "with --inspect: the map file to write).",
         ),
     ] = None,
     map_file: Annotated[
@@ -143,7 +143,7 @@ def convert(
         _inspect(bags, out)
         return
     if out is None:
-        raise UsageError("give the output folder with -o OUT")
+        raise UsageError("give the output folder (or FILE.mcap for one source) with -o PATH")
     if jobs is not None and jobs < 1:
         raise UsageError(f"--jobs must be >= 1, got {jobs}")
     tmap = load_map(map_file) if map_file is not None else TopicMap()

@@ -64,6 +64,21 @@ def record(
     noise_deg: Annotated[
         float, typer.Option(min=0.0, help="--rig sim: the same for dyaw, in degrees.")
     ] = 0.0,
+    kick_rate: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="--rig sim: probability per control step of a larger kick to the executed "
+            "dy, dz and dyaw (the demos then show the expert recovering from clear errors).",
+        ),
+    ] = 0.0,
+    kick_mm: Annotated[
+        float, typer.Option(min=0.0, help="--rig sim: std of a kick's dy and dz, in mm.")
+    ] = 0.0,
+    kick_deg: Annotated[
+        float, typer.Option(min=0.0, help="--rig sim: std of a kick's dyaw, in degrees.")
+    ] = 0.0,
 ) -> None:
     """Record episodes from a rig (default: the simulated rig).
 
@@ -74,8 +89,10 @@ def record(
     """
     if out.exists() and not out.is_dir():
         raise UsageError("--out is the folder for the episode files, and this is a file", path=out)
-    if rig != "sim" and (noise_mm or noise_deg):
-        raise UsageError("--noise-mm and --noise-deg apply to --rig sim (the sim's expert)")
+    if rig != "sim" and (noise_mm or noise_deg or kick_rate or kick_mm or kick_deg):
+        raise UsageError(
+            "--noise-mm, --noise-deg and --kick-* apply to --rig sim (the sim's expert)"
+        )
     if rig != "sim":
         _record_rig(Path(rig), out, episodes, duration, overwrite, keys, view, task)
         return
@@ -91,7 +108,13 @@ def record(
             episodes=episodes,
             seed=seed,
             overwrite=overwrite,
-            noise=DemoNoise(mm=noise_mm, deg=noise_deg),
+            noise=DemoNoise(
+                mm=noise_mm,
+                deg=noise_deg,
+                kick_rate=kick_rate,
+                kick_mm=kick_mm,
+                kick_deg=kick_deg,
+            ),
             progress=lambda *_: bar.advance(job),
         )
     ok = sum(1 for r in results if r.success)

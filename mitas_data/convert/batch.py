@@ -21,6 +21,7 @@ import cv2
 from mitas_data.errors import MitasError, UsageError
 
 from .rosbag import ConvertOptions, ConvertResult, convert_bag_episodes
+from .split import is_episode_target
 from .topicmap import TopicMap
 
 #: Suffixes taken as event files while ``.eventfiles`` cannot be imported (then refused).
@@ -186,7 +187,7 @@ def _run(task: _Task, report: Callable[[Progress], None] | None = None) -> Any:
                 ) from err
             r = convert_event_file(
                 task.source,
-                task.out.parent,
+                task.out,
                 images=task.events.images,
                 sensor_size=task.events.sensor_size,
                 overwrite=task.options.overwrite,
@@ -223,6 +224,14 @@ def _tasks(
             "no streams mapped", hint="give --topic STREAM=TOPIC or --map; see --inspect"
         )
     stride = SPLIT_INDEX_STRIDE if options.splits else 1
+    if is_episode_target(out_dir):  # -o run3.mcap: that one file
+        if len(sources) != 1 or options.splits:
+            what = f"{len(sources)} sources" if len(sources) != 1 else "a split source"
+            raise UsageError(
+                f"{out_dir} names one episode file, but {what} make several episodes",
+                hint="give an output folder",
+            )
+        return [_Task(0, sources[0], out_dir, tmap, options, events)]
     return [
         _Task(i, src, out_dir / name, tmap, replace(options, episode_index=i * stride), events)
         for i, (src, name) in enumerate(zip(sources, names, strict=True))
@@ -249,7 +258,8 @@ def convert_many(
     Args:
         sources: bags (``.bag`` files, ROS 2 bag folders) and event files.
         out_dir: output folder; episode ``k`` of the sources is numbered ``k`` (split: k × 1000
-            + segment).
+            + segment). A path ending in ``.mcap`` (not a folder) is the episode file of a
+            single source that is not split.
         tmap: streams of the bags.
         options: conversion options (``episode_index`` is set per source).
         events: options of event-file sources.

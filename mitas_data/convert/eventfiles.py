@@ -38,6 +38,7 @@ from mitas_data.errors import DataError, MitasError
 from .formats import CHUNK_EVENTS, READERS, Columns, EventSource, open_event_file, open_images
 from .formats.base import OrderCheck
 from .rosbag import ConvertResult
+from .split import is_episode_target
 
 #: Suffixes :func:`convert_event_file` reads.
 EVENT_FILE_SUFFIXES: tuple[str, ...] = tuple(READERS)
@@ -68,11 +69,13 @@ def convert_event_file(
     chunk_events: int = CHUNK_EVENTS,
     on_events: Callable[[int], None] | None = None,
 ) -> ConvertResult:
-    """Convert one event file into the episode ``out/<stem>.mcap``, validated afterwards.
+    """Convert one event file into the episode ``out/<stem>.mcap`` (or ``out`` itself when it
+    names a ``.mcap`` file), validated afterwards.
 
     Args:
         path: the event file (see :data:`EVENT_FILE_SUFFIXES`).
-        out: output folder.
+        out: output folder, or the episode file (a path ending in ``.mcap`` that is not a
+            folder).
         images: stream name (``wrist``, ``gelsight``, ``evetac_frames``) → video file, image
             folder or npz (see :mod:`.formats.images` for their timing).
         sensor_size: Evetac (width, height) px; default the file's own, else measured.
@@ -128,7 +131,7 @@ def convert_event_file(
             "time_base": "unix" if absolute else "file",
         },
     )
-    target = out / f"{path.stem}.mcap"
+    target = out if is_episode_target(out) else out / f"{path.stem}.mcap"
     writer = EpisodeWriter(target, info=info, sensors=sensors, overwrite=overwrite)
     events = _EventStream(path, size, event_frames=event_frames, on_events=on_events)
     streams: list[Iterable[_Item]] = [events.items(itertools.chain([first], chunks))]

@@ -34,7 +34,12 @@ from mitas_data.episode.reader import read_header
 from mitas_data.episode.spec import PROFILE, STREAMS
 from mitas_data.episode.validate import validate_episode
 from mitas_data.episode.writer import partial_path
-from mitas_data.errors import DataError, EpisodeWriteError, MitasError, NotAnEpisodeError
+from mitas_data.errors import (
+    DataError,
+    MitasError,
+    NotAnEpisodeError,
+    OutputExistsError,
+)
 
 from . import messages as m
 from .events import (
@@ -643,7 +648,7 @@ def convert_bag_episodes(
             raise DataError("no messages fall inside an episode", path=bag, hint="check the split")
         for target in (q for p in paths for q in (p, partial_path(p))):
             if target.exists() and not opts.overwrite:
-                raise EpisodeWriteError(
+                raise OutputExistsError(
                     "file exists", path=target, hint="pass --overwrite to replace it"
                 )
         total = sum(sum(sg.count.values()) for sg in segments)

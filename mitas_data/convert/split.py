@@ -56,6 +56,12 @@ class SegmentTracker:
         return self.current
 
 
+def is_episode_target(out: Path) -> bool:
+    """Whether an output path names one episode file (``*.mcap``, not an existing folder)
+    rather than a folder for episodes."""
+    return out.suffix == ".mcap" and not out.is_dir()
+
+
 def episode_paths(out: Path, count: int, *, split: bool) -> list[Path]:
     """Output files: ``out`` itself, or ``run3_000.mcap, run3_001.mcap, ...`` when splitting."""
     if not split:

@@ -45,7 +45,7 @@ from mitas_data.data.cache import (
 from mitas_data.data.stats import NormStats, compute_stats
 from mitas_data.data.windows import WindowConfig
 from mitas_data.episode.spec import EVENT_FRAME_NEUTRAL
-from mitas_data.episode.validate import no_episode_files
+from mitas_data.episode.validate import episode_files
 from mitas_data.errors import DataError, MissingStreamError
 from mitas_data.functional import (
     action_chunks,
@@ -71,20 +71,13 @@ Split = Literal["train", "val", "all"]
 
 
 def find_episodes(paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]]) -> list[Path]:
-    """Episode files (``*.mcap``) from files and folders (recursive), sorted, de-duplicated."""
+    """Finished episode files (``*.mcap``) from files and folders (recursive), resolved, sorted
+    and de-duplicated (:func:`~mitas_data.episode.validate.episode_files`: a missing path or
+    none found is a usage error)."""
     items = [paths] if isinstance(paths, str | os.PathLike) else list(paths)
-    found: set[Path] = set()
-    for raw in items:
-        p = Path(raw)
-        if p.is_dir():
-            found.update(q.resolve() for q in p.rglob("*.mcap"))
-        elif p.is_file():
-            found.add(p.resolve())
-        else:
-            raise DataError("no such episode file or folder", path=p)
-    if not found:
-        raise no_episode_files([Path(raw) for raw in items])
-    return sorted(found)
+    return sorted(
+        {p.resolve() for p in episode_files(map(Path, items), required=True, partial=False)}
+    )
 
 
 def split_episodes(

@@ -44,7 +44,13 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from .. import __version__
-from ..errors import EpisodeError, EpisodeWriteError, NotAnEpisodeError
+from ..errors import (
+    EpisodeError,
+    EpisodeWriteError,
+    NotAnEpisodeError,
+    OutputExistsError,
+    UsageError,
+)
 from .reader import MCAP_MAGIC
 from .spec import EVENT_STREAMS, OUTCOME_RECORD, PROFILE, REQUIRED_STREAMS, TOPIC_TO_STREAM
 from .validate import Problem, ValidationOptions, validate_episode
@@ -118,18 +124,20 @@ def recover_episode(
     is what the copy must pass (its ``min_overlap`` also sets where streams are trimmed).
 
     Raises:
-        EpisodeError: what is left is not a valid episode (nothing is written), or no source.
+        EpisodeError: what is left is not a valid episode (nothing is written).
+        UsageError: no such source file.
         NotAnEpisodeError: not MCAP, or MCAP of another profile.
-        EpisodeWriteError: the output exists (without ``overwrite``) or cannot be written.
+        OutputExistsError: the output exists (without ``overwrite``).
+        EpisodeWriteError: the output cannot be written.
     """
     src = Path(source)
     dst = Path(output) if output is not None else default_output(src)
     if not src.is_file():
-        raise EpisodeError("no such file", path=src)
+        raise UsageError("no such episode file", path=src)
     if dst.resolve() == src.resolve():
         raise EpisodeWriteError("output would overwrite the source", path=dst)
     if dst.exists() and not overwrite:
-        raise EpisodeWriteError("file exists", path=dst, hint="pass --overwrite to replace it")
+        raise OutputExistsError("file exists", path=dst, hint="pass --overwrite to replace it")
     with open(src, "rb") as f:
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise NotAnEpisodeError("not an MCAP file (bad magic bytes)", path=src)

@@ -101,20 +101,28 @@ class ValidationOptions:
     decode: bool = True
 
 
-def episode_files(paths: Iterable[str | Path], *, required: bool = False) -> list[Path]:
+def episode_files(
+    paths: Iterable[str | Path], *, required: bool = False, partial: bool = True
+) -> list[Path]:
     """Expand files and folders (recursively) into episode files, sorted per argument.
 
-    Unfinished ``.mcap.partial`` files are included so that they are reported, not missed.
-    With ``required``, finding none is a :func:`no_episode_files` error.
+    A path that does not exist is a :class:`UsageError` naming it. Unfinished
+    ``.mcap.partial`` files in folders are included (so that they are reported, not missed)
+    unless ``partial`` is false. With ``required``, finding none is a :func:`no_episode_files`
+    error.
     """
     given = [Path(raw) for raw in paths]
     out: list[Path] = []
     for path in given:
         if path.is_dir():
-            found = [*path.rglob("*.mcap"), *path.rglob(f"*.mcap{PARTIAL_SUFFIX}")]
+            found = [*path.rglob("*.mcap")]
+            if partial:
+                found += path.rglob(f"*.mcap{PARTIAL_SUFFIX}")
             out.extend(sorted(p for p in found if p.is_file()))
-        else:
+        elif path.exists():
             out.append(path)
+        else:
+            raise UsageError("no such episode file or folder", path=path)
     if required and not out:
         raise no_episode_files(given)
     return out

@@ -42,7 +42,7 @@ from mcap.writer import Writer as McapWriter
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from .. import __version__
-from ..errors import EpisodeWriteError
+from ..errors import EpisodeWriteError, OutputExistsError
 from . import codec
 from .metadata import EpisodeInfo, SensorInfo, sensors_to_record
 from .spec import (
@@ -109,7 +109,7 @@ class EpisodeWriter:
             raise EpisodeWriteError(f"jpeg_quality {jpeg_quality} is not in 1..100")
         for target in (self.path, self.partial):
             if target.exists() and not overwrite:
-                raise EpisodeWriteError(
+                raise OutputExistsError(
                     "file exists",
                     path=target,
                     hint="pass overwrite=True (--overwrite) to replace it",

@@ -128,9 +128,9 @@ def probe_run(
 ) -> ProbeReport:
     """Probe ``run``'s features on the episodes of ``data`` (module docstring); saved as JSON
     to ``out`` when given."""
+    loaded = load_run(run, device=device)
     paths = find_episodes(list(data))
     truth = privileged_targets(paths)
-    loaded = load_run(run, device=device)
     ds = WindowDataset(paths, sensors=loaded.sensors, config=loaded.window, stats=loaded.stats)
     target_of = {p: truth[i] for i, p in enumerate(paths)}
     rows = window_rows(ds, windows_per_episode)

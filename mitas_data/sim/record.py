@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo, partial_path
 from mitas_data.errors import EpisodeWriteError, InterruptedByUserError, SimError
@@ -137,24 +138,56 @@ class DemoNoise:
     """DART-style demonstrations: Gaussian noise added to the expert's action before it is
     executed, while the recorded ``action`` stays the expert's own. The demos then visit (and
     label the correction of) states a little off the expert's path, which a cloned policy
-    reaches when it errs. Zero noise is the plain expert."""
+    reaches when it errs. Zero noise is the plain expert.
+
+    ``kick_rate`` adds rare large perturbations: at each step, with that probability, one more
+    Gaussian kick of std ``kick_mm`` (lateral and vertical only: dy, dz) and ``kick_deg`` (dyaw).
+    The steps after a kick show a clearly misaligned state and the expert's correction of it,
+    which the small per-step noise alone shows only at the first steps of an episode."""
 
     mm: float = 0.0  # std of the dx, dy, dz noise, mm
     deg: float = 0.0  # std of the dyaw noise, degrees
+    kick_rate: float = 0.0  # probability per control step of a kick, in [0, 1]
+    kick_mm: float = 0.0  # std of a kick's dy, dz, mm
+    kick_deg: float = 0.0  # std of a kick's dyaw, degrees
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.mm) and math.isfinite(self.deg)) or min(self.mm, self.deg) < 0:
-            raise SimError(f"demo noise must be finite and >= 0, got {self.mm} mm, {self.deg} deg")
+        vals = (self.mm, self.deg, self.kick_rate, self.kick_mm, self.kick_deg)
+        if not all(math.isfinite(v) and v >= 0 for v in vals) or self.kick_rate > 1:
+            raise SimError(
+                f"demo noise must be finite and >= 0 (kick rate <= 1), got {self.mm} mm, "
+                f"{self.deg} deg, kicks {self.kick_rate} per step of {self.kick_mm} mm, "
+                f"{self.kick_deg} deg"
+            )
+
+    @property
+    def kicks(self) -> bool:
+        return self.kick_rate > 0 and (self.kick_mm > 0 or self.kick_deg > 0)
 
     @property
     def active(self) -> bool:
-        return self.mm > 0 or self.deg > 0
+        return self.mm > 0 or self.deg > 0 or self.kicks
+
+    def std(self) -> NDArray[np.float64]:
+        """Per-step noise std in action units (dx, dy, dz m; dyaw rad)."""
+        return np.array([self.mm / 1000.0] * 3 + [math.radians(self.deg)])
+
+    def kick_std(self) -> NDArray[np.float64]:
+        """A kick's std in action units (dx is never kicked)."""
+        return np.array([0.0] + [self.kick_mm / 1000.0] * 2 + [math.radians(self.kick_deg)])
 
     def metadata(self) -> dict[str, str]:
         """Episode metadata keys (none for the plain expert)."""
         if not self.active:
             return {}
-        return {"demo_noise_mm": f"{self.mm:g}", "demo_noise_deg": f"{self.deg:g}"}
+        out = {"demo_noise_mm": f"{self.mm:g}", "demo_noise_deg": f"{self.deg:g}"}
+        if self.kicks:
+            out |= {
+                "demo_kick_rate": f"{self.kick_rate:g}",
+                "demo_kick_mm": f"{self.kick_mm:g}",
+                "demo_kick_deg": f"{self.kick_deg:g}",
+            }
+        return out
 
 
 def _run_episode(
@@ -174,16 +207,17 @@ def _run_episode(
         n_events += write_samples(w, r.samples)
         w.add_reference("gelsight", env.gelsight_reference())
         w.add_reference("evetac", env.evetac_reference())
-    std = None  # per-dimension noise std in action units (m, rad), or None
-    if noise is not None and noise.active and act is None:
-        std = np.array([noise.mm / 1000.0] * 3 + [math.radians(noise.deg)])
+    dart = noise if noise is not None and noise.active and act is None else None
     lim = np.array([env.config.hard_step_m] * 3 + [env.config.hard_step_rad])
     rng = np.random.default_rng([seed, 0xDA27])  # the noise: a function of the episode seed
     steps = 0
     while True:
         action = env.expert_action() if act is None else act(r)
-        if std is not None:
-            r = env.step(np.clip(action + rng.normal(0.0, std), -lim, lim))
+        if dart is not None:
+            delta = rng.normal(0.0, dart.std())
+            if dart.kicks and rng.random() < dart.kick_rate:
+                delta += rng.normal(0.0, dart.kick_std())
+            r = env.step(np.clip(action + delta, -lim, lim))
             t_action, _ = r.samples["action"][0]
             r.samples["action"][0] = (t_action, np.asarray(action, np.float64))  # the label
         else:

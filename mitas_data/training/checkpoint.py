@@ -45,7 +45,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from mitas_data.errors import CheckpointError
+from mitas_data.errors import CheckpointError, UsageError
 
 FORMAT = "mitas-checkpoint"
 FORMAT_VERSION = 1
@@ -145,9 +145,11 @@ def load_checkpoint(path: Path, *, weights_only: bool = False) -> Checkpoint:
 
     With ``weights_only`` the optimiser state is not read (it may be absent, as in an inference
     copy) and ``optimizer`` is empty. Raises ``CheckpointError`` for anything corrupt or foreign.
-    Never unpickles.
+    Never unpickles. A path that does not exist is a ``UsageError``.
     """
     path = Path(path)
+    if not path.exists():
+        raise UsageError("no such run or checkpoint folder", path=path)
     if (path / "checkpoints").is_dir():
         found = latest_checkpoint(path)
         if found is None:

@@ -49,8 +49,10 @@ def test_info_and_validate_accept_a_good_file(episode: Written) -> None:
 
 def test_missing_file(tmp_path: Path) -> None:
     missing = tmp_path / "nope.mcap"
-    assert_clean_failure(mitas("info", str(missing)), str(missing), "no such file")
-    assert_clean_failure(mitas("validate", str(missing)), str(missing), "no such file")
+    for cmd in ("info", "validate"):
+        proc = mitas(cmd, str(missing))
+        assert_clean_failure(proc, str(missing), "no such episode file or folder")
+        assert proc.returncode == 2  # a usage mistake, as the README's exit codes say
 
 
 def test_not_mcap(tmp_path: Path) -> None:

@@ -1,4 +1,5 @@
-"""One answer to the same mistake, whatever the command: folders without episodes."""
+"""One exit-code scheme and one answer to the same mistake, whatever the command (README:
+0 done, 1 invalid or unreadable data, 2 a usage mistake, 130 interrupted)."""
 
 from __future__ import annotations
 
@@ -64,3 +65,81 @@ def test_user_facing_names_in_messages(tmp_path: Path, capsys: pytest.CaptureFix
         assert needle in text and "Traceback" not in text, (args, text)
         assert "window_ns" not in text and ".partial" not in text and "ros2" not in text
     assert notes.read_text() == "my notes"
+
+
+def _table(x: Path, ep: Path, bad: Path) -> list[tuple[list[str], int, str]]:
+    """(arguments, exit code, text the message must hold): every command, each kind of
+    mistake it can meet. ``x`` holds: ``nope*`` (missing), ``bad/bad.mcap`` (not an episode),
+    ``run/`` (a folder that is not a run), ``taken.rrd`` and ``taken/`` (existing outputs)."""
+    nope, run = str(x / "nope"), str(x / "run")
+    return [
+        # a missing input: 2, "no such ..."
+        (["info", nope], 2, "no such episode file or folder"),
+        (["validate", nope], 2, "no such episode file or folder"),
+        (["recover", nope], 2, "no such episode file"),
+        (["windows", nope], 2, "no such episode file or folder"),
+        (["train", nope, "--out", str(x / "t")], 2, "no such episode file or folder"),
+        (["viz", nope, "--save", str(x / "v.rrd")], 2, "no such episode file or folder"),
+        (["export", "lerobot", nope, "-o", str(x / "lr")], 2, "no such episode file or folder"),
+        (["convert", nope, "-o", str(x / "c")], 2, "no such bag or event file"),
+        (["record", "--rig", nope, "--out", str(x / "r")], 2, "no such rig config file"),
+        (["eval", nope, "--sim"], 2, "no such run or checkpoint folder"),
+        (["probe", nope, "--data", str(ep)], 2, "no such run or checkpoint folder"),
+        (["attention-report", nope, str(ep), "--out", str(x / "a")], 2, "no such run"),
+        # a bad option value: 2
+        (["demo", "--episodes", "0"], 2, "--episodes"),
+        (["record", "--episodes", "0", "--out", str(x / "r")], 2, "--episodes"),
+        (["record", "--kick-rate", "2", "--out", str(x / "r")], 2, "--kick-rate"),
+        (["windows", str(ep), "--window-ms", "-5"], 2, "--window-ms"),
+        (["train", str(ep), "--steps", "0", "--out", str(x / "t")], 2, "steps"),
+        (["eval", run], 2, "--data"),
+        # an existing output without --overwrite: 2, and it is kept
+        (["viz", str(ep), "--save", str(x / "taken.rrd")], 2, "--overwrite"),
+        (["recover", str(ep), "-o", str(x / "taken.rrd")], 2, "--overwrite"),
+        (["export", "lerobot", str(ep), "-o", str(x / "taken")], 2, "--overwrite"),
+        # invalid data: 1, naming the file
+        (["info", str(bad)], 1, str(bad)),
+        (["validate", str(bad)], 1, str(bad)),
+        (["recover", str(bad)], 1, str(bad)),
+        (["windows", str(bad.parent)], 1, str(bad)),
+        (["train", str(bad.parent), "--out", str(x / "t")], 1, str(bad)),
+        (["viz", str(bad), "--save", str(x / "v.rrd")], 1, str(bad)),
+        (["export", "lerobot", str(bad.parent), "-o", str(x / "lr")], 1, str(bad)),
+        (["eval", run, "--sim"], 1, "not a mitas checkpoint"),
+        (["probe", run, "--data", str(ep)], 1, "not a mitas checkpoint"),
+        (["attention-report", run, str(ep), "--out", str(x / "a")], 1, "not a mitas checkpoint"),
+    ]
+
+
+def test_exit_codes_over_every_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Table-driven: each command meets a missing input, a bad option, an existing output and
+    invalid data, and answers with the README's exit code, one message, no traceback, and
+    nothing new on disk."""
+    from tests.episode.conftest import write_synthetic
+
+    ep = write_synthetic(tmp_path / "ep.mcap", duration_s=0.5).path
+    bad = tmp_path / "bad" / "bad.mcap"
+    bad.parent.mkdir()
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"not an episode" * 8)
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "config.json").write_text("{}")
+    (tmp_path / "taken.rrd").write_bytes(b"keep me")
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "keep.txt").write_text("keep me")
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    table = _table(tmp_path, ep, bad)
+    commands = {args[0] for args, _, _ in table}
+    import typer
+
+    from mitas_cli.main import app
+
+    registered = {c.name for c in typer.main.get_command(app).commands.values()}  # type: ignore[attr-defined]
+    assert registered - commands == set(), "a command without a row"
+    for args, want, needle in table:
+        code = main(args)
+        out = capsys.readouterr()
+        text = (out.out + out.err).replace("\n", "")
+        assert code == want, (args, code, text)
+        assert needle in " ".join(text.split()) and "Traceback" not in text, (args, text)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+    assert (tmp_path / "taken.rrd").read_bytes() == b"keep me"

@@ -183,3 +183,31 @@ def test_inspect_suggests_tf_frames(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert tmap.streams["gripper"].topic == TOPICS["gripper_js"]
     code, text = run(capsys, str(bag), "-o", str(tmp_path / "eps"), "--map", str(mp))
     assert code == 0, text  # the suggestion converts as it is
+
+
+def test_out_naming_a_mcap_file_writes_that_file(
+    bags: Bags, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``-o ep.mcap`` for one source is that episode file, not a folder named ``ep.mcap``;
+    for several sources it is refused before anything is written."""
+    bag, exp = bags["ros1"]
+    ep = tmp_path / "sub" / "ep.mcap"
+    code, text = run(capsys, str(bag), "-o", str(ep), *TOPIC_ARGS, "--jobs", "1")
+    assert code == 0, text
+    assert ep.is_file() and validate_episode(ep) == []
+    with EpisodeReader(ep) as r:
+        assert r.streams["wrist"].count == len(exp.log[TOPICS["wrist_jpeg"]])
+    code, text = run(capsys, str(bag), "-o", str(ep), *TOPIC_ARGS, "--jobs", "1")
+    assert code != 0 and "--overwrite" in text  # an existing file is kept
+    two = tmp_path / "two.mcap"
+    code, text = run(capsys, str(bag), str(bags["mcap"][0]), "-o", str(two), *TOPIC_ARGS)
+    assert code == 2 and "names one episode file, but 2 sources" in text.replace("\n", "")
+    assert not two.exists()
+    rng = np.random.default_rng(0)
+    npz = tmp_path / "ev.npz"
+    t = np.sort(rng.integers(0, 500_000, 500))
+    np.savez(npz, t=t, x=rng.integers(0, 32, 500), y=rng.integers(0, 24, 500), p=t % 2)
+    code, text = run(
+        capsys, str(npz), "-o", str(tmp_path / "events.mcap"), "--sensor-size", "40x30"
+    )
+    assert (tmp_path / "events.mcap").is_file() and not (tmp_path / "ev.mcap").exists(), text

@@ -15,7 +15,7 @@ from mitas_data.data.dataset import WindowDataset, find_episodes, split_episodes
 from mitas_data.data.stats import NormStats
 from mitas_data.data.windows import WindowConfig, cut_windows, index_episode
 from mitas_data.episode import EpisodeReader
-from mitas_data.errors import DataError, MissingStreamError, StatsMismatchError, UsageError
+from mitas_data.errors import MissingStreamError, StatsMismatchError, UsageError
 from mitas_data.sensors import parse_sensors
 from tests.data.test_windows import build_cache_in_child, write_episode
 
@@ -249,7 +249,7 @@ def test_missing_sensor_error_or_skip(tmp_path: Path):
         ds = WindowDataset(root, sensors="V+G", cache_dir=tmp_path / "c", on_missing="skip")
     assert [p.name for p in ds.episodes] == ["full.mcap"]
     assert len(WindowDataset(root, sensors="V+E", cache_dir=tmp_path / "c").episodes) == 2
-    with pytest.raises(DataError, match="no such episode file"):
+    with pytest.raises(UsageError, match="no such episode file"):
         WindowDataset(tmp_path / "nothing-here", cache_dir=tmp_path / "c")
     os.makedirs(tmp_path / "empty")
     with pytest.raises(UsageError, match="no episode files"):

@@ -71,3 +71,24 @@ def test_demo_noise_is_executed_while_the_expert_action_is_recorded(tmp_path: Pa
     assert noisy_extra["demo_noise_mm"] == "0.5" and noisy_extra["demo_noise_deg"] == "0"
     with pytest.raises(SimError, match="noise"):
         DemoNoise(mm=-1.0)
+
+
+def test_demo_kicks_are_rare_large_perturbations(tmp_path: Path) -> None:
+    """Kicks: on about ``kick_rate`` of the steps the executed dz differs from the recorded
+    action by about ``kick_mm``; on the others not at all (no per-step noise asked)."""
+    from mitas_data.sim import DemoNoise
+
+    noise = DemoNoise(kick_rate=0.2, kick_mm=1.0, kick_deg=2.0)
+    (r,) = record_sim(tmp_path / "kicks", episodes=1, seed=3, noise=noise)
+    with EpisodeReader(r.path) as ep:
+        poses, acts = ep.read_poses(), ep.read_actions()
+        extra = dict(ep.info.extra)
+    moved = np.diff(poses.position[:, 2])[: len(acts.delta)]
+    res = np.abs(moved - acts.delta[: len(moved), 2])[:40] * 1e3  # mm, free motion
+    kicked = res > 0.05
+    assert 2 <= kicked.sum() <= 16, res  # 8 expected in 40 steps
+    assert np.median(res[kicked]) > 0.2 and res[~kicked].max() < 1e-6
+    assert extra["demo_kick_rate"] == "0.2" and extra["demo_kick_deg"] == "2"
+    assert not DemoNoise(kick_rate=0.5).active  # a rate without a size kicks nothing
+    with pytest.raises(SimError, match="kick rate"):
+        DemoNoise(kick_rate=1.5, kick_mm=1.0)
