@@ -8,7 +8,9 @@ from typing import Annotated
 import typer
 
 from mitas_data.episode.validate import episode_files
+from mitas_data.errors import UsageError
 from mitas_data.export import export_lerobot
+from mitas_data.export.lerobot import DATA_FILES_SIZE_IN_MB, VIDEO_FILES_SIZE_IN_MB
 
 from .._console import console, progress_bar
 
@@ -31,12 +33,43 @@ def lerobot(
         typer.Option(help="Videos, comma separated: wrist,gelsight,evetac (default: all present)."),
     ] = None,
     robot_type: Annotated[str | None, typer.Option(help="robot_type in info.json.")] = None,
+    task_text: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--task-text",
+            metavar="TASK=TEXT",
+            help="Instruction stored for a task id, repeatable (default for the sim tasks, "
+            "e.g. key_insertion='insert the key into the lock').",
+        ),
+    ] = None,
+    event_counts: Annotated[
+        bool | None,
+        typer.Option(
+            "--event-counts/--no-event-counts",
+            help="Write observation.evetac.counts: every raw event of each frame's interval "
+            "as ON/OFF counts per pixel (default: when every episode has raw events).",
+            show_default=False,
+        ),
+    ] = None,
+    data_file_mb: Annotated[
+        float, typer.Option(metavar="MB", help="Episodes per data file until it exceeds this.")
+    ] = DATA_FILES_SIZE_IN_MB,
+    video_file_mb: Annotated[
+        float, typer.Option(metavar="MB", help="Episodes per video file until it exceeds this.")
+    ] = VIDEO_FILES_SIZE_IN_MB,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing dataset.")] = False,
 ) -> None:
-    """Export episodes as a LeRobot v3.0 dataset (parquet, mp4, meta/info.json, stats); raw
-    events and native rates do not go (see docs/export.md)."""
+    """Export episodes as a LeRobot v3.0 dataset (parquet, mp4, meta/info.json, stats), packed
+    as LeRobot's writer packs it; GelSight and Evetac videos near-lossless, every event in
+    observation.evetac.counts (see docs/export.md)."""
     files = episode_files(episodes, required=True)
     chosen = [s.strip() for s in streams.split(",") if s.strip()] if streams is not None else None
+    texts: dict[str, str] = {}
+    for pair in task_text or []:
+        task_id, sep, text = pair.partition("=")
+        if not sep or not task_id.strip() or not text.strip():
+            raise UsageError(f"--task-text takes TASK=TEXT, got {pair!r}")
+        texts[task_id.strip()] = text.strip()
     with progress_bar() as progress:
         task = progress.add_task("episodes", total=len(files))
         result = export_lerobot(
@@ -46,11 +79,17 @@ def lerobot(
             streams=chosen,
             overwrite=overwrite,
             robot_type=robot_type,
+            task_text=texts,
+            event_counts=event_counts,
+            data_file_mb=data_file_mb,
+            video_file_mb=video_file_mb,
             on_episode=lambda done, total: progress.update(task, completed=done, total=total),
         )
     console.print(
         f"[green]ok[/] {result.root}: {result.episodes} episode(s), {result.frames} frames at "
-        f"{fps} fps, videos {', '.join(result.streams) or 'none'} ({result.seconds:.2f} s)",
+        f"{fps} fps, videos {', '.join(result.streams) or 'none'}"
+        + (", event counts" if result.event_counts else "")
+        + f" ({result.seconds:.2f} s)",
         highlight=False,
     )
 

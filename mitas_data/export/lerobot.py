@@ -1,33 +1,45 @@
 """mitas episodes → a LeRobot v3.0 dataset (what ``LeRobotDataset`` loads), without lerobot.
 
-Layout (LeRobot ``codebase_version`` ``v3.0``)::
+Layout (LeRobot ``codebase_version`` ``v3.0``, packed as LeRobot's own writer packs it)::
 
-    OUT/meta/info.json                      features, fps, path templates, totals
+    OUT/meta/info.json                      features, fps, path templates, totals, size limits
     OUT/meta/stats.json                     per feature: min, max, mean, std, count, q01..q99
     OUT/meta/tasks.parquet                  task strings (index) → task_index
     OUT/meta/episodes/chunk-000/file-000.parquet   one row per episode (lengths, indices,
-                                                   video spans, per-episode stats)
-    OUT/data/chunk-000/file-000.parquet     one row per frame, every episode
-    OUT/videos/observation.images.<key>/chunk-CCC/file-FFF.mp4   one file per episode
+                                                   data and video spans, per-episode stats)
+    OUT/data/chunk-CCC/file-FFF.parquet     one row per frame, episodes concatenated into files
+                                            of up to ``data_files_size_in_mb``
+    OUT/videos/observation.images.<key>/chunk-CCC/file-FFF.mp4   episodes concatenated into
+                                            files of up to ``video_files_size_in_mb``
+    OUT/meta/mitas.json                     what LeRobot has no field for: sources (name and
+                                            SHA-256, never a local path), codecs, constants
+    OUT/meta/mitas/gelsight_reference/episode_IIIIII.png   each episode's no-contact frame
 
 Each episode is sampled on a uniform ``fps`` grid from the latest start to the earliest end of
 the streams it exports; every sample takes the latest message at or before its time (the mitas
 sampling policy). ``observation.state`` = end-effector x, y, z (m), yaw (rad) and, when every
-episode has a gripper, its width (m); ``action`` = the commanded delta (dx, dy, dz m, dyaw rad)
-in force at that time (not rescaled when ``fps`` differs from the control rate). Videos:
-``wrist``, ``gelsight`` and ``evetac`` (the integrated event image, grey as RGB; made from the
-raw events over the last 5 ms when the episode has no ``evetac_frames``), H.264 yuv420p, odd
-sizes cropped to even. Raw events, native rates, gripper force and calibration do not go.
+episode has a gripper whose width is not constant over the dataset, its width (m; a constant
+width goes to ``meta/mitas.json``); ``action`` = the commanded delta (dx, dy, dz m, dyaw rad)
+in force at that time (not rescaled when ``fps`` differs from the control rate).
+
+Videos: ``wrist`` (H.264 yuv420p, crf 23: camera footage), ``gelsight`` and ``evetac`` (the
+integrated event image, grey as RGB; from the raw events over the last 5 ms when the episode
+has no ``evetac_frames``) near-lossless (H.264 4:4:4, crf 0). Image statistics are computed on
+the decoded frames, what a reader gets. ``observation.evetac.counts`` (uint8, shape
+``[2, H, W]``: ON, OFF) counts every raw event of each frame's interval ``[t − 1/fps, t)`` at its
+pixel, saturating at 255, so no event is dropped between frames. Raw event times within a frame,
+native rates, gripper force and calibration do not go.
 
 The dataset is built under ``OUT.partial`` and renamed to ``OUT`` only when complete.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,8 +51,9 @@ from mitas_data.episode import EpisodeReader
 from mitas_data.episode.spec import EVENT_FRAME_NEUTRAL, EVENT_FRAME_STEP
 from mitas_data.errors import ConfigError, DataError, MissingStreamError, MitasError, UsageError
 from mitas_data.functional.frames import latest_at_or_before
+from mitas_data.outputs import refuse_existing
 
-from .video import CODEC, PIX_FMT, VideoWriter, even_shape
+from .video import CAMERA, CODEC, NEAR_LOSSLESS, VideoCodec, VideoWriter, decode_rgb, even_shape
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000
@@ -49,13 +62,25 @@ VIDEO_FILES_SIZE_IN_MB = 200
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-#: Streams that can become videos, and their feature keys.
+REFERENCE_PATH = "meta/mitas/gelsight_reference/episode_{episode_index:06d}.png"
+#: Streams that can become videos, their feature keys and encodings.
 VIDEO_STREAMS = ("wrist", "gelsight", "evetac")
+VIDEO_CODECS: dict[str, VideoCodec] = {
+    "wrist": CAMERA,
+    "gelsight": NEAR_LOSSLESS,
+    "evetac": NEAR_LOSSLESS,
+}
+COUNTS_KEY = "observation.evetac.counts"
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 #: Window of raw events integrated into one ``evetac`` image when there are no frames, ns.
 EVENT_WINDOW_NS = 5_000_000
 ACTION_NAMES = ["dx", "dy", "dz", "dyaw"]
 POSE_NAMES = ["x", "y", "z", "yaw"]
+#: Natural-language task strings of the simulated tasks (``--task-text`` overrides).
+TASK_TEXT = {
+    "key_insertion": "insert the key into the lock",
+    "wiping": "wipe the marked line with the eraser",
+}
 
 ProgressFn = Callable[[int, int], None]
 
@@ -67,7 +92,7 @@ def video_key(stream: str) -> str:
 @dataclass(frozen=True, slots=True)
 class ExportResult:
     """What :func:`export_lerobot` wrote: the dataset folder, episodes, frames, video keys,
-    frames per source episode and the time taken, s."""
+    whether event counts went, frames per source episode, and the time taken, s."""
 
     root: Path
     episodes: int
@@ -75,15 +100,18 @@ class ExportResult:
     streams: tuple[str, ...]
     seconds: float
     lengths: dict[Path, int] = field(default_factory=dict)
+    event_counts: bool = False
 
 
 @dataclass(slots=True)
 class _Plan:
     streams: tuple[str, ...]
     shapes: dict[str, tuple[int, int]]  # stream → (height, width) after cropping to even
-    gripper: bool
-    tasks: list[str]
+    gripper: bool  # gripper width in observation.state
+    constants: dict[str, float]  # constant state dimensions left out, name → value
+    tasks: list[str]  # task identifiers, in task_index order
     robot: str
+    counts_hw: tuple[int, int] | None  # Evetac sensor (height, width) when counts go
 
 
 def export_lerobot(
@@ -94,6 +122,10 @@ def export_lerobot(
     streams: Sequence[str] | None = None,
     overwrite: bool = False,
     robot_type: str | None = None,
+    task_text: Mapping[str, str] | None = None,
+    event_counts: bool | None = None,
+    data_file_mb: float = DATA_FILES_SIZE_IN_MB,
+    video_file_mb: float = VIDEO_FILES_SIZE_IN_MB,
     on_episode: ProgressFn | None = None,
 ) -> ExportResult:
     """Write ``episodes`` (mitas files) as one LeRobot v3.0 dataset in the folder ``out``.
@@ -107,6 +139,13 @@ def export_lerobot(
             every episode has).
         overwrite: replace an existing ``out``.
         robot_type: ``robot_type`` in info.json (default: the first episode's robot).
+        task_text: task identifier → the natural-language string stored as the task (default
+            :data:`TASK_TEXT`; an unknown identifier stays as it is).
+        event_counts: write ``observation.evetac.counts`` (default: when every episode has raw
+            Evetac events).
+        data_file_mb, video_file_mb: a data or video file takes further episodes until it
+            exceeds this size, MB (LeRobot's ``data_files_size_in_mb``,
+            ``video_files_size_in_mb``).
         on_episode: called as ``(done, total)`` after each episode.
 
     Raises:
@@ -118,16 +157,19 @@ def export_lerobot(
         raise UsageError("no episodes to export")
     if int(fps) != fps or fps < 1:
         raise ConfigError(
-            f"must be a whole number of frames per second >= 1, got {fps}", field="fps"
+            f"must be a whole number of frames per second >= 1, got {fps}", field="--fps"
         )
+    if not (data_file_mb > 0 and video_file_mb > 0):
+        raise ConfigError("file size limits must be > 0 MB", field="--data-file-mb")
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise UsageError("output exists", path=out, hint="pass --overwrite to replace it")
-    plan = _plan(paths, streams, robot_type)
+    refuse_existing([out], overwrite=overwrite)
+    plan = _plan(paths, streams, robot_type, event_counts)
+    texts = {**TASK_TEXT, **(task_text or {})}
     tmp = out.with_name(out.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        lengths = _Builder(tmp, plan, int(fps)).run(paths, on_episode)
+        builder = _Builder(tmp, plan, int(fps), texts, data_mb=data_file_mb, video_mb=video_file_mb)
+        lengths = builder.run(paths, on_episode)
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)
@@ -141,6 +183,7 @@ def export_lerobot(
         streams=plan.streams,
         seconds=time.perf_counter() - t_start,
         lengths=lengths,
+        event_counts=plan.counts_hw is not None,
     )
 
 
@@ -158,17 +201,25 @@ def _source(ep: EpisodeReader, stream: str) -> str | None:
     return stream if _has(ep, stream) else None
 
 
-def _plan(paths: list[Path], streams: Sequence[str] | None, robot_type: str | None) -> _Plan:
+def _plan(
+    paths: list[Path],
+    streams: Sequence[str] | None,
+    robot_type: str | None,
+    event_counts: bool | None,
+) -> _Plan:
     if streams is not None:
         unknown = [s for s in streams if s not in VIDEO_STREAMS]
         if unknown:
             raise ConfigError(
                 f"unknown stream(s) {', '.join(unknown)}; choose among {', '.join(VIDEO_STREAMS)}",
-                field="streams",
+                field="--streams",
             )
     shapes: dict[str, tuple[int, int]] = {}
     present: list[set[str]] = []
     gripper = True
+    widths: set[float] = set()
+    raw_events = True
+    counts_hw: tuple[int, int] | None = None
     tasks: list[str] = []
     robot = robot_type
     for p in paths:
@@ -180,7 +231,23 @@ def _plan(paths: list[Path], streams: Sequence[str] | None, robot_type: str | No
                         path=p,
                         stream=need,
                     )
-            gripper &= _has(ep, "gripper")
+            if _has(ep, "gripper"):
+                widths.update(np.unique(ep.read_gripper().width).tolist())
+            else:
+                gripper = False
+            if _has(ep, "evetac") and "evetac" in ep.sensors:
+                ev_sensor = ep.sensors["evetac"]
+                hw = (ev_sensor.height, ev_sensor.width)
+                counts_hw = counts_hw or hw
+                if hw != counts_hw:
+                    raise DataError(
+                        f"the Evetac sensor is {hw[1]} x {hw[0]} px, the first episode's "
+                        f"{counts_hw[1]} x {counts_hw[0]}; one size per feature",
+                        path=p,
+                        stream="evetac",
+                    )
+            else:
+                raw_events = False
             if ep.info.task not in tasks:
                 tasks.append(ep.info.task)
             robot = robot or ep.info.robot
@@ -197,21 +264,46 @@ def _plan(paths: list[Path], streams: Sequence[str] | None, robot_type: str | No
                         path=p,
                         stream=s,
                     )
+    if event_counts and not raw_events:
+        lacking = next(p for p in paths if not _raw_events(p))
+        raise MissingStreamError(
+            "the episode has no raw Evetac events to count",
+            path=lacking,
+            stream="evetac",
+            hint="leave out --event-counts",
+        )
     common = set.intersection(*present)
     if streams is None:
         chosen = tuple(s for s in VIDEO_STREAMS if s in common)
     else:
         for p, have in zip(paths, present, strict=True):
-            lacking = [s for s in streams if s not in have]
-            if lacking:
+            lacking_s = [s for s in streams if s not in have]
+            if lacking_s:
                 raise MissingStreamError(
-                    f"the episode has no {', '.join(lacking)} images to export",
+                    f"the episode has no {', '.join(lacking_s)} images to export",
                     path=p,
-                    stream=lacking[0],
+                    stream=lacking_s[0],
                     hint="leave the stream out of --streams",
                 )
         chosen = tuple(dict.fromkeys(streams))
-    return _Plan(chosen, {s: shapes[s] for s in chosen}, gripper, tasks, robot or "unknown")
+    constants: dict[str, float] = {}
+    if gripper and len(widths) == 1:
+        constants["gripper_width"] = widths.pop()
+        gripper = False
+    return _Plan(
+        chosen,
+        {s: shapes[s] for s in chosen},
+        gripper,
+        constants,
+        tasks,
+        robot or "unknown",
+        counts_hw if raw_events and event_counts is not False else None,
+    )
+
+
+def _raw_events(path: Path) -> bool:
+    with EpisodeReader(path) as ep:
+        return _has(ep, "evetac") and "evetac" in ep.sensors
 
 
 # --- sampling (array in, array out) -------------------------------------------------------------
@@ -267,6 +359,20 @@ def _event_images(ep: EpisodeReader, grid: NDArray[np.int64]) -> Iterator[NDArra
             )[0]
 
 
+def _event_counts(
+    ep: EpisodeReader, grid: NDArray[np.int64], period_ns: int
+) -> Iterator[NDArray[np.uint8]]:
+    """ON and OFF counts ``(2, H, W)`` of the raw events in ``[t − period, t)`` per grid time."""
+    from mitas_data.functional.events import polarity_counts
+
+    sensor = ep.sensors["evetac"]
+    for s in range(0, len(grid), 64):
+        part = grid[s : s + 64]
+        edges = np.concatenate([[int(part[0]) - period_ns], part]).astype(np.int64)
+        ev = ep.read_events(start_ns=int(edges[0]), end_ns=int(edges[-1]))
+        yield from polarity_counts(ev, edges, sensor.width, sensor.height)
+
+
 # --- statistics ---------------------------------------------------------------------------------
 
 
@@ -310,6 +416,32 @@ def image_stats(hist: NDArray[np.int64]) -> dict[str, Any]:
     return out
 
 
+def count_stats(
+    totals: NDArray[np.float64], squares: NDArray[np.float64], n: int, hist: NDArray[np.int64]
+) -> dict[str, Any]:
+    """LeRobot stats of ``observation.evetac.counts`` per polarity channel, shaped (2, 1, 1):
+    from per-channel sums, sums of squares, the pixel count ``n`` and a ``[2, 256]`` histogram
+    of the counts."""
+    mean = totals / n
+    std = np.sqrt(np.maximum(squares / n - mean**2, 0.0))
+    cdf = np.cumsum(hist, axis=1) / n
+    v = np.arange(256, dtype=np.float64)
+
+    def per(values: NDArray[np.float64]) -> list[list[list[float]]]:
+        return [[[float(x)]] for x in values]
+
+    out: dict[str, Any] = {
+        "min": per(np.array([v[np.flatnonzero(h)[0]] for h in hist])),
+        "max": per(np.array([v[np.flatnonzero(h)[-1]] for h in hist])),
+        "mean": per(mean),
+        "std": per(std),
+        "count": [n],
+    }
+    for q in QUANTILES:
+        out[f"q{round(q * 100):02d}"] = per(v[np.argmax(cdf >= q, axis=1)])
+    return out
+
+
 def _hist(img: NDArray[np.uint8]) -> NDArray[np.int64]:
     return np.stack([np.bincount(img[..., c].ravel(), minlength=256) for c in range(3)])
 
@@ -329,37 +461,170 @@ def _pa() -> tuple[Any, Any]:
     return pa, pq
 
 
+def _next_file(chunk: int, file: int) -> tuple[int, int]:
+    """LeRobot's numbering: ``file`` counts up to ``CHUNKS_SIZE`` files per chunk."""
+    return (chunk + 1, 0) if file + 1 >= CHUNKS_SIZE else (chunk, file + 1)
+
+
+def _nested_lists(pa: Any, a: NDArray[np.uint8]) -> Any:
+    """``(n, c, h, w)`` uint8 as an arrow ``list<list<list<uint8>>>`` of n rows (the storage of
+    a datasets ``Array3D``)."""
+    n, c, h, w = a.shape
+    out = pa.array(a.reshape(-1), pa.uint8())
+    for size, step in ((n * c * h, w), (n * c, h), (n, c)):
+        offsets = np.arange(0, size * step + 1, step, dtype=np.int32)
+        out = pa.ListArray.from_arrays(pa.array(offsets), out)
+    return out
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+class _PackedVideo:
+    """One video key: episodes appended to one mp4 until it exceeds the size limit. When a
+    file closes it is decoded, and each of its episodes gets the histogram of what a reader
+    decodes (``hists``)."""
+
+    def __init__(
+        self,
+        root: Path,
+        key: str,
+        fps: int,
+        hw: tuple[int, int],
+        codec: VideoCodec,
+        limit_bytes: float,
+    ) -> None:
+        self.root, self.key, self.fps, self.hw, self.codec = root, key, fps, hw, codec
+        self.limit = limit_bytes
+        self.chunk, self.file = 0, 0
+        self.writer: VideoWriter | None = None
+        self.in_file: list[tuple[int, int]] = []  # (episode_index, frames) of the open file
+        self.hists: dict[int, NDArray[np.int64]] = {}
+
+    @property
+    def path(self) -> Path:
+        return self.root / VIDEO_PATH.format(
+            video_key=self.key, chunk_index=self.chunk, file_index=self.file
+        )
+
+    def write_episode(
+        self, index: int, frames: Iterator[NDArray[np.uint8]], *, source: Path, stream: str
+    ) -> dict[str, Any]:
+        """Append one episode; returns its ``videos/<key>/...`` columns."""
+        h, w = self.hw
+        if self.writer is None:
+            self.writer = VideoWriter(self.path, fps=self.fps, height=h, width=w, codec=self.codec)
+        start = self.writer.count
+        for img in frames:
+            rgb = _rgb(img)[:h, :w]
+            if rgb.shape[:2] != (h, w):
+                raise DataError(
+                    f"frame is {rgb.shape[1]} x {rgb.shape[0]} px, expected {w} x {h}",
+                    path=source,
+                    stream=stream,
+                )
+            self.writer.write(rgb)
+        n = self.writer.count - start
+        self.in_file.append((index, n))
+        row = {
+            f"videos/{self.key}/chunk_index": self.chunk,
+            f"videos/{self.key}/file_index": self.file,
+            f"videos/{self.key}/from_timestamp": start / self.fps,
+            f"videos/{self.key}/to_timestamp": (start + n) / self.fps,
+        }
+        if self.path.stat().st_size > self.limit:
+            self.close()
+        return row
+
+    def close(self) -> None:
+        if self.writer is None:
+            return
+        self.writer.close()
+        self.writer = None
+        frames = decode_rgb(self.path)
+        for index, n in self.in_file:
+            hist = np.zeros((3, 256), np.int64)
+            got = 0
+            for img in frames:
+                hist += _hist(img)
+                got += 1
+                if got == n:
+                    break
+            if got != n:
+                raise DataError(
+                    f"{self.path.name} decodes {got} of episode {index}'s {n} frames",
+                    stream=self.key,
+                )
+            self.hists[index] = hist
+        self.in_file = []
+        self.chunk, self.file = _next_file(self.chunk, self.file)
+
+
 class _Builder:
-    def __init__(self, root: Path, plan: _Plan, fps: int) -> None:
+    def __init__(
+        self,
+        root: Path,
+        plan: _Plan,
+        fps: int,
+        texts: Mapping[str, str],
+        *,
+        data_mb: float,
+        video_mb: float,
+    ) -> None:
         self.root, self.plan, self.fps = root, plan, fps
+        self.texts = [texts.get(t, t) for t in plan.tasks]  # by task_index
+        self.data_mb, self.video_mb = data_mb, video_mb
         self.pa, self.pq = _pa()
         self.state_names = POSE_NAMES + (["gripper_width"] if plan.gripper else [])
         pa = self.pa
-        self.schema = pa.schema(
-            [
-                ("observation.state", pa.list_(pa.float32(), len(self.state_names))),
-                ("action", pa.list_(pa.float32(), 4)),
-                ("timestamp", pa.float32()),
-                ("frame_index", pa.int64()),
-                ("episode_index", pa.int64()),
-                ("index", pa.int64()),
-                ("task_index", pa.int64()),
-            ]
-        )
-        self.columns: dict[str, list[NDArray[Any]]] = {n: [] for n in self.schema.names}
-        self.hists = {s: np.zeros((3, 256), np.int64) for s in plan.streams}
+        fields = [
+            ("observation.state", pa.list_(pa.float32(), len(self.state_names))),
+            ("action", pa.list_(pa.float32(), 4)),
+        ]
+        if plan.counts_hw is not None:  # nested lists: how datasets stores an Array3D
+            fields.append((COUNTS_KEY, pa.list_(pa.list_(pa.list_(pa.uint8())))))
+        fields += [
+            ("timestamp", pa.float32()),
+            ("frame_index", pa.int64()),
+            ("episode_index", pa.int64()),
+            ("index", pa.int64()),
+            ("task_index", pa.int64()),
+        ]
+        self.schema = pa.schema(fields)
+        self.columns: dict[str, list[NDArray[Any]]] = {
+            n: [] for n in self.schema.names if n != COUNTS_KEY
+        }
+        self.videos = {
+            s: _PackedVideo(
+                root, video_key(s), fps, plan.shapes[s], VIDEO_CODECS[s], video_mb * 1e6
+            )
+            for s in plan.streams
+        }
+        self.counts_sum = np.zeros(2)
+        self.counts_sq = np.zeros(2)
+        self.counts_hist = np.zeros((2, 256), np.int64)
         self.episode_rows: list[dict[str, Any]] = []
+        self.sources: list[dict[str, Any]] = []
+        self.data_chunk, self.data_file = 0, 0
+        self.writer: Any = None
+
+    @property
+    def data_path(self) -> Path:
+        return self.root / DATA_PATH.format(chunk_index=self.data_chunk, file_index=self.data_file)
 
     def run(self, paths: list[Path], on_episode: ProgressFn | None) -> dict[Path, int]:
         self.root.mkdir(parents=True)
-        data = self.root / DATA_PATH.format(chunk_index=0, file_index=0)
-        data.parent.mkdir(parents=True)
         lengths: dict[Path, int] = {}
         total = 0
-        with self.pq.ParquetWriter(data, self.schema, compression="snappy") as writer:
+        try:
             for i, p in enumerate(paths):
                 try:
-                    n = self._episode(p, i, total, writer)
+                    n = self._episode(p, i, total)
                 except MitasError:
                     raise
                 except Exception as err:  # PyAV / pyarrow / OS errors
@@ -368,14 +633,28 @@ class _Builder:
                 total += n
                 if on_episode is not None:
                     on_episode(i + 1, len(paths))
+            self._close_data()
+            for v in self.videos.values():
+                v.close()
+        finally:
+            if self.writer is not None:
+                self.writer.close()
         self._meta(total)
         return lengths
 
-    def _episode(self, path: Path, index: int, offset: int, writer: Any) -> int:
+    def _close_data(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+            self.data_chunk, self.data_file = _next_file(self.data_chunk, self.data_file)
+
+    def _episode(self, path: Path, index: int, offset: int) -> int:
         plan = self.plan
         with EpisodeReader(path) as ep:
             used = ["ee_pose", "action"] + [_source(ep, s) or s for s in plan.streams]
-            infos = [ep.streams[s] for s in used]
+            if plan.counts_hw is not None:
+                used.append("evetac")
+            infos = [ep.streams[s] for s in dict.fromkeys(used)]
             grid = sample_grid([s.first_ns for s in infos], [s.last_ns for s in infos], self.fps)
             if len(grid) == 0:
                 raise DataError("its streams " + ", ".join(used) + " share no time span", path=path)
@@ -387,43 +666,19 @@ class _Builder:
                 grip = ep.read_gripper()
                 state.append(grip.width[latest_at_or_before(grip.times, grid), None])
             act = actions.delta[latest_at_or_before(actions.times, grid)]
-            episode_stats: dict[str, Any] = {}
             video_meta: dict[str, Any] = {}
-            for s in plan.streams:
-                key = video_key(s)
-                chunk, file = divmod(index, CHUNKS_SIZE)
-                target = self.root / VIDEO_PATH.format(
-                    video_key=key, chunk_index=chunk, file_index=file
-                )
+            for s, packed in self.videos.items():
                 src = _source(ep, s) or s
                 images = (
                     _event_images(ep, grid)
                     if src == "evetac"
                     else latest_frames(ep.iter_images(src), grid)
                 )
-                h, w = plan.shapes[s]
-                hist = np.zeros((3, 256), np.int64)
-                with VideoWriter(target, fps=self.fps, height=h, width=w) as vw:
-                    for img in images:
-                        rgb = _rgb(img)[:h, :w]
-                        if rgb.shape[:2] != (h, w):
-                            raise DataError(
-                                f"frame is {rgb.shape[1]} x {rgb.shape[0]} px, expected {w} x {h}",
-                                path=path,
-                                stream=src,
-                            )
-                        vw.write(rgb)
-                        hist += _hist(rgb)
-                if vw.count != n:
-                    raise DataError(f"wrote {vw.count} of {n} frames", path=path, stream=src)
-                self.hists[s] += hist
-                episode_stats[key] = image_stats(hist)
-                video_meta |= {
-                    f"videos/{key}/chunk_index": chunk,
-                    f"videos/{key}/file_index": file,
-                    f"videos/{key}/from_timestamp": 0.0,
-                    f"videos/{key}/to_timestamp": n / self.fps,
-                }
+                video_meta |= packed.write_episode(index, images, source=path, stream=src)
+            counts = None
+            if plan.counts_hw is not None:
+                counts = np.stack(list(_event_counts(ep, grid, 1_000_000_000 // self.fps)))
+            reference = ep.reference("gelsight") if ep.has("gelsight") else None
             task = ep.info.task
         cols: dict[str, NDArray[Any]] = {
             "observation.state": np.concatenate(state, axis=1).astype(np.float32),
@@ -434,32 +689,61 @@ class _Builder:
             "index": offset + np.arange(n, dtype=np.int64),
             "task_index": np.full(n, plan.tasks.index(task), np.int64),
         }
-        writer.write_table(self._table(cols))
+        if self.writer is None:
+            self.data_path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = self.pq.ParquetWriter(self.data_path, self.schema, compression="zstd")
+        data_at = (self.data_chunk, self.data_file)
+        self.writer.write_table(self._table(cols, counts))
+        episode_stats: dict[str, Any] = {}
         for name, v in cols.items():
             self.columns[name].append(v)
             episode_stats[name] = numeric_stats(v)
+        if counts is not None:
+            c = counts.reshape(n, 2, -1).astype(np.float64)
+            ep_sum, ep_sq = c.sum(axis=(0, 2)), (c**2).sum(axis=(0, 2))
+            ep_hist = np.stack([np.bincount(counts[:, k].ravel(), minlength=256) for k in range(2)])
+            self.counts_sum += ep_sum
+            self.counts_sq += ep_sq
+            self.counts_hist += ep_hist
+            episode_stats[COUNTS_KEY] = count_stats(ep_sum, ep_sq, c.shape[0] * c.shape[2], ep_hist)
         row: dict[str, Any] = {
             "episode_index": index,
-            "tasks": [task],
+            "tasks": [self.texts[plan.tasks.index(task)]],
             "length": n,
-            "data/chunk_index": 0,
-            "data/file_index": 0,
+            "data/chunk_index": data_at[0],
+            "data/file_index": data_at[1],
             "dataset_from_index": offset,
             "dataset_to_index": offset + n,
             **video_meta,
             "meta/episodes/chunk_index": 0,
             "meta/episodes/file_index": 0,
-            "mitas/source": str(path),
+            "mitas/source": path.name,
+            "mitas/source_sha256": _sha256(path),
         }
+        if reference is not None:
+            import cv2
+
+            ref = self.root / REFERENCE_PATH.format(episode_index=index)
+            ref.parent.mkdir(parents=True, exist_ok=True)
+            img = _rgb(reference)
+            if not cv2.imwrite(str(ref), img[..., ::-1] if img.shape[-1] == 3 else img):
+                raise DataError("cannot write the GelSight reference image", path=ref)
+            row["mitas/gelsight_reference"] = str(ref.relative_to(self.root))
         for feat, st in episode_stats.items():
             row |= {f"stats/{feat}/{k}": v for k, v in st.items()}
         self.episode_rows.append(row)
+        self.sources.append({"name": path.name, "sha256": row["mitas/source_sha256"]})
+        if self.data_path.stat().st_size > self.data_mb * 1e6:
+            self._close_data()
         return n
 
-    def _table(self, cols: dict[str, NDArray[Any]]) -> Any:
+    def _table(self, cols: dict[str, NDArray[Any]], counts: NDArray[np.uint8] | None) -> Any:
         pa = self.pa
         arrays = []
         for f in self.schema:
+            if f.name == COUNTS_KEY and counts is not None:
+                arrays.append(_nested_lists(pa, counts))
+                continue
             v = cols[f.name]
             if v.ndim == 2:
                 flat = pa.array(v.reshape(-1), pa.float32())
@@ -480,7 +764,7 @@ class _Builder:
                     "video.height": h,
                     "video.width": w,
                     "video.codec": "h264" if CODEC == "libx264" else CODEC,
-                    "video.pix_fmt": PIX_FMT,
+                    "video.pix_fmt": VIDEO_CODECS[s].pix_fmt,
                     "video.is_depth_map": False,
                     "video.fps": self.fps,
                     "video.channels": 3,
@@ -492,6 +776,12 @@ class _Builder:
             "shape": [len(self.state_names)],
             "names": self.state_names,
         }
+        if self.plan.counts_hw is not None:
+            feats[COUNTS_KEY] = {
+                "dtype": "uint8",
+                "shape": [2, *self.plan.counts_hw],
+                "names": ["polarity", "height", "width"],
+            }
         feats["action"] = {"dtype": "float32", "shape": [4], "names": ACTION_NAMES}
         feats["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
         for name in ("frame_index", "episode_index", "index", "task_index"):
@@ -508,8 +798,8 @@ class _Builder:
             "total_frames": total,
             "total_tasks": len(self.plan.tasks),
             "chunks_size": CHUNKS_SIZE,
-            "data_files_size_in_mb": DATA_FILES_SIZE_IN_MB,
-            "video_files_size_in_mb": VIDEO_FILES_SIZE_IN_MB,
+            "data_files_size_in_mb": self.data_mb,
+            "video_files_size_in_mb": self.video_mb,
             "fps": self.fps,
             "splits": {"train": f"0:{len(self.episode_rows)}"},
             "data_path": DATA_PATH,
@@ -520,13 +810,20 @@ class _Builder:
         stats: dict[str, Any] = {
             name: numeric_stats(np.concatenate(parts)) for name, parts in self.columns.items()
         }
-        stats |= {video_key(s): image_stats(h) for s, h in self.hists.items()}
+        for s, packed in self.videos.items():
+            stats[video_key(s)] = image_stats(sum(packed.hists.values()))  # type: ignore[arg-type]
+            for row in self.episode_rows:
+                st = image_stats(packed.hists[row["episode_index"]])
+                row |= {f"stats/{video_key(s)}/{k}": v for k, v in st.items()}
+        if self.plan.counts_hw is not None:
+            n = total * self.plan.counts_hw[0] * self.plan.counts_hw[1]
+            stats[COUNTS_KEY] = count_stats(self.counts_sum, self.counts_sq, n, self.counts_hist)
         _write_json(meta / "stats.json", stats)
         # tasks: a pandas frame indexed by the task string (what LeRobot reads with pandas)
         tasks = pa.table(
             {
-                "task_index": pa.array(range(len(self.plan.tasks)), pa.int64()),
-                "__index_level_0__": pa.array(self.plan.tasks, pa.string()),
+                "task_index": pa.array(range(len(self.texts)), pa.int64()),
+                "__index_level_0__": pa.array(self.texts, pa.string()),
             }
         )
         pq.write_table(
@@ -534,9 +831,36 @@ class _Builder:
         )
         episodes = self.root / EPISODES_PATH.format(chunk_index=0, file_index=0)
         episodes.parent.mkdir(parents=True)
-        keys = list(self.episode_rows[0])
-        table = pa.Table.from_pydict({k: [r[k] for r in self.episode_rows] for k in keys})
+        keys = list(dict.fromkeys(k for r in self.episode_rows for k in r))
+        table = pa.Table.from_pydict({k: [r.get(k) for r in self.episode_rows] for k in keys})
         pq.write_table(table, episodes, compression="snappy")
+        _write_json(
+            meta / "mitas.json",
+            {
+                "exporter": "mitas",
+                "sources": self.sources,
+                "task_ids": self.plan.tasks,
+                "constant_state": self.plan.constants,
+                "video_codecs": {
+                    video_key(s): {
+                        "codec": CODEC,
+                        "pix_fmt": VIDEO_CODECS[s].pix_fmt,
+                        "crf": VIDEO_CODECS[s].crf,
+                    }
+                    for s in self.plan.streams
+                },
+                "evetac_counts": (
+                    {
+                        "key": COUNTS_KEY,
+                        "channels": ["on", "off"],
+                        "interval": "[t - 1/fps, t)",
+                        "saturates_at": 255,
+                    }
+                    if self.plan.counts_hw is not None
+                    else None
+                ),
+            },
+        )
 
 
 def _pandas_meta() -> bytes:

@@ -1,9 +1,15 @@
-"""MP4 (H.264, yuv420p) writing with PyAV, one frame per ``1/fps`` tick: frame ``i`` has
-``pts = i`` in a ``1/fps`` time base, so its timestamp is exactly ``i / fps`` s (what LeRobot's
-decoders match query times against)."""
+"""MP4 (H.264) writing and reading with PyAV, one frame per ``1/fps`` tick: frame ``i`` of a
+file has ``pts = i`` in a ``1/fps`` time base, so its timestamp is exactly ``i / fps`` s (what
+LeRobot's decoders match query times against).
+
+Two qualities (:class:`VideoCodec`): camera footage as H.264 yuv420p at crf 23 (what LeRobot and
+browsers play), and tactile images as H.264 4:4:4 at crf 0 (lossless in YUV: only the RGB↔YUV
+rounding is lost, measured 52 dB PSNR and at most 2 grey levels on sim GelSight frames)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
@@ -15,10 +21,20 @@ from numpy.typing import NDArray
 from mitas_data.errors import UsageError
 
 CODEC = "libx264"
-PIX_FMT = "yuv420p"
-#: Keyframe interval (LeRobot encodes with g=2 for fast random access) and quality.
+#: Keyframe interval (LeRobot encodes with g=2 for fast random access).
 GOP = 2
-CRF = 23
+
+
+@dataclass(frozen=True, slots=True)
+class VideoCodec:
+    """An H.264 encoding: pixel format and constant rate factor (0 = lossless in YUV)."""
+
+    pix_fmt: str = "yuv420p"
+    crf: int = 23
+
+
+CAMERA = VideoCodec("yuv420p", 23)
+NEAR_LOSSLESS = VideoCodec("yuv444p", 0)
 
 
 def _av() -> Any:
@@ -40,16 +56,18 @@ def even_shape(h: int, w: int) -> tuple[int, int]:
 class VideoWriter:
     """Writes RGB uint8 frames (H, W, 3) into an mp4; a context manager."""
 
-    def __init__(self, path: Path, *, fps: int, height: int, width: int) -> None:
+    def __init__(
+        self, path: Path, *, fps: int, height: int, width: int, codec: VideoCodec = CAMERA
+    ) -> None:
         av = _av()
         self.path = path
         self.height, self.width = even_shape(height, width)
         path.parent.mkdir(parents=True, exist_ok=True)
         self._container = av.open(str(path), "w")
         stream = self._container.add_stream(
-            CODEC, rate=fps, options={"g": str(GOP), "crf": str(CRF), "preset": "veryfast"}
+            CODEC, rate=fps, options={"g": str(GOP), "crf": str(codec.crf), "preset": "veryfast"}
         )
-        stream.width, stream.height, stream.pix_fmt = self.width, self.height, PIX_FMT
+        stream.width, stream.height, stream.pix_fmt = self.width, self.height, codec.pix_fmt
         stream.time_base = Fraction(1, fps)
         stream.thread_count = 1
         self._stream = stream
@@ -82,3 +100,11 @@ class VideoWriter:
             self.close()
         else:
             self._container.close()
+
+
+def decode_rgb(path: Path) -> Iterator[NDArray[np.uint8]]:
+    """The frames of an mp4 as RGB uint8 (H, W, 3), in order (what a reader decodes)."""
+    av = _av()
+    with av.open(str(path)) as container:
+        for frame in container.decode(video=0):
+            yield frame.to_ndarray(format="rgb24")

@@ -251,3 +251,24 @@ def _check_hw(hw: tuple[int, int], name: str) -> tuple[int, int]:
     if h < 1 or w < 1 or h > 65535 or w > 65535:
         raise ConfigError(f"must be two sizes in 1..65535, got {hw}", field=name)
     return h, w
+
+
+def polarity_counts(
+    events: NDArray[np.void], edges: NDArray[np.int64], width: int, height: int
+) -> NDArray[np.uint8]:
+    """Per window ``[edges[i], edges[i+1])`` and pixel, the number of ON and of OFF events
+    (channel 0 = ON, 1 = OFF), saturating at 255. ``(n, 2, H, W)`` uint8; events outside every
+    window are not counted."""
+    n_win = len(edges) - 1
+    if n_win <= 0:
+        return np.empty((0, 2, height, width), np.uint8)
+    win = np.searchsorted(edges, events["t"], side="right") - 1
+    keep = (win >= 0) & (win < n_win)
+    ev, win = events[keep], win[keep]
+    if len(ev):
+        _check_range(ev["x"], width, "x")
+        _check_range(ev["y"], height, "y")
+    pol = (ev["p"] == 0).astype(np.int64)  # 0 = ON, 1 = OFF
+    flat = ((win * 2 + pol) * height + ev["y"].astype(np.int64)) * width + ev["x"].astype(np.int64)
+    counts = np.bincount(flat, minlength=n_win * 2 * height * width)
+    return np.minimum(counts, 255).astype(np.uint8).reshape(n_win, 2, height, width)

@@ -15,21 +15,37 @@ from mitas_cli.main import app, main
 from mitas_data import __version__
 
 ROOT = Path(__file__).resolve().parents[2]
-COMMANDS = sorted(c.name or "" for c in app.registered_commands)
+
+
+def _command_paths() -> list[str]:
+    """Every command, groups' subcommands included (``export``, ``export lerobot``)."""
+    import typer
+
+    out: list[str] = []
+
+    def walk(cmd: object, prefix: str) -> None:
+        for name, sub in getattr(cmd, "commands", {}).items():
+            out.append(f"{prefix}{name}")
+            walk(sub, f"{prefix}{name} ")
+
+    walk(typer.main.get_command(app), "")
+    return sorted(out)
+
+
+COMMANDS = _command_paths()
 PYTHON_TYPES = re.compile(r"<(bool|int|float|str|text|path|list\[|int range|float range)", re.I)
 
 
 def test_every_command_is_listed() -> None:
-    assert {"record", "convert", "train", "eval", "viz", "attention-report", "probe"} <= set(
-        COMMANDS
-    )
+    want = {"record", "convert", "train", "eval", "viz", "attention-report", "probe"}
+    assert want | {"export", "export lerobot"} <= set(COMMANDS)
 
 
 @pytest.mark.parametrize("command", ["", *COMMANDS])
 def test_help_has_metavars_not_python_types(
     command: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert main([command, "--help"] if command else ["--help"]) == 0
+    assert main([*command.split(), "--help"]) == 0
     text = capsys.readouterr().out
     assert "Usage: mitas" in text
     assert not PYTHON_TYPES.search(text), PYTHON_TYPES.search(text)

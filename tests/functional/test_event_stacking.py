@@ -209,3 +209,19 @@ def test_equals_tonic_to_frame_with_fixed_time_windows(sensor_hw, out_hw):
         assert frames.shape == (n_bins, 2, *out_hw)
         ref = frames[:, 1].astype(np.int64) - frames[:, 0].astype(np.int64)
         np.testing.assert_array_equal(ours[k], ref)
+
+
+def test_polarity_counts_windows_polarity_and_saturation() -> None:
+    """Half-open windows, ON in channel 0 and OFF in 1, counts saturate at 255, events outside
+    every window are not counted."""
+    from mitas_data.functional import polarity_counts
+
+    ev = np.zeros(300 + 4, EVENT_DTYPE)
+    ev["t"] = [5] + [10] * 300 + [19, 20, 30]  # 5: before; 30: at the last edge (excluded)
+    ev["x"], ev["y"] = 2, 1
+    ev["p"] = [1] + [1] * 300 + [0, 0, 1]
+    out = polarity_counts(ev, np.array([10, 20, 30], np.int64), 4, 3)
+    assert out.shape == (2, 2, 3, 4) and out.dtype == np.uint8
+    assert out[0, 0, 1, 2] == 255 and out[0, 1, 1, 2] == 1  # 300 ON saturate; one OFF at 19
+    assert out[1, 1, 1, 2] == 1 and out[1, 0].sum() == 0  # OFF at 20 opens window 1
+    assert int(out.astype(int).sum()) == 255 + 1 + 1
