@@ -41,6 +41,8 @@ class TrainConfig:
     keep_checkpoints: int = 3  # newest checkpoints kept
     num_workers: int = 0  # DataLoader worker processes
     seed: int = 0  # seeds the split, the batch order, noise and initialisation
+    start_steps: int = 0  # the first N control steps of every episode ...
+    start_repeat: int = 1  # ... are drawn this many times as often (1: every window alike)
     window: dict[str, Any] = field(default_factory=dict)  # WindowConfig overrides
 
     def __post_init__(self) -> None:
@@ -50,6 +52,10 @@ class TrainConfig:
         for name in ("lr_policy", "lr_encoder", "grad_clip"):
             if not float(getattr(self, name)) > 0:
                 raise ConfigError(f"must be > 0, got {getattr(self, name)}", field=name)
+        if int(self.start_steps) < 0:
+            raise ConfigError(f"must be >= 0, got {self.start_steps}", field="start_steps")
+        if int(self.start_repeat) < 1:
+            raise ConfigError(f"must be >= 1, got {self.start_repeat}", field="start_repeat")
         if not 0 <= self.val_fraction < 1:
             raise ConfigError(f"must be in [0, 1), got {self.val_fraction}", field="val_fraction")
         if self.model not in MODEL_KINDS:

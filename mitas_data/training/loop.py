@@ -44,7 +44,7 @@ from mitas_data.training.checkpoint import (
 from mitas_data.training.config import TrainConfig, model_config_from_json
 from mitas_data.training.distributed import Dist, unwrap, wrap
 from mitas_data.training.objective import policy_loss
-from mitas_data.training.sampling import StepBatchSampler, step_generator
+from mitas_data.training.sampling import StepBatchSampler, start_pool, step_generator
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
@@ -217,7 +217,9 @@ def _run_meta(config: TrainConfig, train_ds: WindowDataset) -> dict[str, Any]:
 def _batches(
     ds: WindowDataset, config: TrainConfig, start: int, env: Dist
 ) -> torch.utils.data.DataLoader[Any]:
-    """This rank's shard of the global batch of every step from ``start`` on."""
+    """This rank's shard of the global batch of every step from ``start`` on (episode starts
+    drawn ``start_repeat`` times as often when asked)."""
+    lengths = [len(ds.episode_rows(e)) for e in range(len(ds.episodes))]
     sampler = StepBatchSampler(
         n=len(ds),
         batch_size=config.batch_size,
@@ -226,6 +228,7 @@ def _batches(
         steps=config.steps,
         rank=env.rank,
         world=env.world,
+        pool=start_pool(lengths, start_steps=config.start_steps, repeat=config.start_repeat),
     )
     return ds.batch_loader(sampler, num_workers=config.num_workers, persistent_workers=False)
 

@@ -6,7 +6,8 @@ split, evaluation noise).
 
 Windows are shuffled once per epoch (a fresh permutation of all windows, seeded by
 ``(seed, epoch)``); the global batch of step ``s`` is the slice ``[s·B, (s+1)·B)`` of the
-concatenated epoch permutations.
+concatenated epoch permutations. With a ``pool`` (:func:`start_pool`) an epoch is a permutation
+of the pool, in which some windows appear several times: those are drawn as often.
 """
 
 from __future__ import annotations
@@ -32,8 +33,31 @@ def _epoch_permutation(seed: int, epoch: int, n: int) -> NDArray[np.int64]:
     return np.random.default_rng([seed, epoch]).permutation(n).astype(np.int64)
 
 
-def global_batch(step: int, *, n: int, batch_size: int, seed: int) -> NDArray[np.int64]:
-    """Indices (batch_size,) of the windows of training step ``step``."""
+def start_pool(
+    episode_lengths: NDArray[np.int64] | list[int], *, start_steps: int, repeat: int
+) -> NDArray[np.int64] | None:
+    """Window indices in which the first ``start_steps`` windows of every episode (windows are
+    numbered episode after episode, one per control step) appear ``repeat`` times and every
+    other window once; None when that is every window once."""
+    lengths = np.asarray(episode_lengths, np.int64)
+    if start_steps < 1 or repeat <= 1:
+        return None
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    starts = np.concatenate(
+        [o + np.arange(min(start_steps, n)) for o, n in zip(offsets, lengths, strict=True)]
+    ).astype(np.int64)
+    return np.concatenate(
+        [np.arange(int(lengths.sum()), dtype=np.int64), np.tile(starts, repeat - 1)]
+    )
+
+
+def global_batch(
+    step: int, *, n: int, batch_size: int, seed: int, pool: NDArray[np.int64] | None = None
+) -> NDArray[np.int64]:
+    """Indices (batch_size,) of the windows of training step ``step`` (from ``pool`` when
+    given: its permutations instead of those of ``range(n)``)."""
+    if pool is not None:
+        return pool[global_batch(step, n=len(pool), batch_size=batch_size, seed=seed)]
     if n < 1 or batch_size < 1:
         raise ConfigError(f"need windows and a batch size >= 1 (n={n}, batch={batch_size})")
     start = step * batch_size
@@ -71,14 +95,18 @@ class StepBatchSampler:
         steps: int,
         rank: int = 0,
         world: int = 1,
+        pool: NDArray[np.int64] | None = None,
     ) -> None:
         self.n, self.batch_size, self.seed = n, batch_size, seed
         self.start, self.steps, self.rank, self.world = start, steps, rank, world
+        self.pool = pool
 
     def __len__(self) -> int:
         return max(0, self.steps - self.start)
 
     def __iter__(self) -> Iterator[list[int]]:
         for step in range(self.start, self.steps):
-            idx = global_batch(step, n=self.n, batch_size=self.batch_size, seed=self.seed)
+            idx = global_batch(
+                step, n=self.n, batch_size=self.batch_size, seed=self.seed, pool=self.pool
+            )
             yield rank_shard(idx, rank=self.rank, world=self.world).tolist()
