@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import shutil
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -163,7 +164,7 @@ def export_lerobot(
         raise ConfigError("file size limits must be > 0 MB", field="--data-file-mb")
     out = Path(out)
     refuse_existing([out], overwrite=overwrite)
-    plan = _plan(paths, streams, robot_type, event_counts)
+    plan = _plan(paths, streams, robot_type, event_counts, int(fps))
     texts = {**TASK_TEXT, **(task_text or {})}
     tmp = out.with_name(out.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -201,11 +202,24 @@ def _source(ep: EpisodeReader, stream: str) -> str | None:
     return stream if _has(ep, stream) else None
 
 
+#: A stream may be this much slower than ``fps`` (clock jitter, dropped frames) and still count
+#: as supporting it.
+RATE_TOLERANCE = 0.9
+
+
+def _rate_hz(ep: EpisodeReader, stream: str) -> float:
+    """Mean message rate of a stream over its span, Hz (its log times)."""
+    info = ep.streams[stream]
+    span = (info.last_ns - info.first_ns) / 1e9
+    return (info.count - 1) / span if span > 0 else 0.0
+
+
 def _plan(
     paths: list[Path],
     streams: Sequence[str] | None,
     robot_type: str | None,
     event_counts: bool | None,
+    fps: int,
 ) -> _Plan:
     if streams is not None:
         unknown = [s for s in streams if s not in VIDEO_STREAMS]
@@ -253,6 +267,17 @@ def _plan(
             robot = robot or ep.info.robot
             have = {s for s in VIDEO_STREAMS if _source(ep, s) is not None}
             present.append(have)
+            for s in ("action", "ee_pose", *(have & set(streams or VIDEO_STREAMS))):
+                src = _source(ep, s) if s in VIDEO_STREAMS else s
+                rate = _rate_hz(ep, src) if src is not None and src != "evetac" else math.inf
+                if rate < RATE_TOLERANCE * fps:
+                    raise ConfigError(
+                        f"--fps {fps} is faster than the {src} stream ({rate:.1f} Hz): frames "
+                        "would repeat",
+                        path=p,
+                        stream=src,
+                        hint=f"export at --fps {max(1, round(rate))} or lower",
+                    )
             for s in have & set(streams or VIDEO_STREAMS):
                 sensor = ep.sensors.get(_source(ep, s) or s)
                 hw = even_shape(sensor.height, sensor.width) if sensor else (0, 0)
@@ -264,6 +289,14 @@ def _plan(
                         path=p,
                         stream=s,
                     )
+    if event_counts is not False and not raw_events and any(_raw_events(p) for p in paths):
+        lacking = next(p for p in paths if not _raw_events(p))
+        raise MissingStreamError(
+            "the episode has no raw Evetac events while others do",
+            path=lacking,
+            stream="evetac",
+            hint="leave the counts out: --no-event-counts",
+        )
     if event_counts and not raw_events:
         lacking = next(p for p in paths if not _raw_events(p))
         raise MissingStreamError(
@@ -275,6 +308,15 @@ def _plan(
     common = set.intersection(*present)
     if streams is None:
         chosen = tuple(s for s in VIDEO_STREAMS if s in common)
+        for p, have in zip(paths, present, strict=True):
+            lacking_s = sorted(set.union(*present) - have, key=VIDEO_STREAMS.index)
+            if lacking_s:  # one dataset, one feature set: say so rather than drop a stream
+                raise MissingStreamError(
+                    f"the episode has no {', '.join(lacking_s)} images while others do",
+                    path=p,
+                    stream=lacking_s[0],
+                    hint=f"choose the streams to export: --streams {','.join(chosen)}",
+                )
     else:
         for p, have in zip(paths, present, strict=True):
             lacking_s = [s for s in streams if s not in have]

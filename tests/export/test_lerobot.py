@@ -5,6 +5,7 @@ LeRobot's 1e-4 s tolerance, stats, tasks; content against the source episodes.""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import av
@@ -249,6 +250,21 @@ def test_bad_requests_leave_nothing(sim_episodes: list[Path], tmp_path: Path) ->
     broken.write_bytes(sim_episodes[0].read_bytes()[:50_000])
     with pytest.raises(MitasError, match=r"broken\.mcap"):
         export_lerobot([sim_episodes[0], broken], out)
+    with pytest.raises(
+        ConfigError, match=r"--fps 30 is faster than the action stream \(15\.0 Hz\)"
+    ):
+        export_lerobot(sim_episodes, out, fps=30)
+    from tests.episode.conftest import RATES, write_synthetic
+
+    both = [write_synthetic(tmp_path / f"syn{i}.mcap", duration_s=2.0).path for i in range(2)]
+    no_gel = write_synthetic(
+        tmp_path / "nogel.mcap", duration_s=2.0, streams=[s for s in RATES if s != "gelsight"]
+    ).path
+    with pytest.raises(MissingStreamError, match=r"nogel\.mcap, stream gelsight") as err:
+        export_lerobot([*both, no_gel], out, fps=10)
+    assert err.value.hint == "choose the streams to export: --streams wrist,evetac"
+    assert export_lerobot([*both, no_gel], out, fps=10, streams=["wrist"]).episodes == 3
+    shutil.rmtree(out)
     assert list(tmp_path.glob("ds*")) == []
     out.mkdir()
     (out / "notes.txt").write_text("mine")
