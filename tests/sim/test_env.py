@@ -231,3 +231,41 @@ def test_physics_only_steps_log_pose_and_render_nothing() -> None:
         runs.append(np.stack(poses))
     assert np.array_equal(runs[0], runs[1])
     assert not np.array_equal(runs[0][0], runs[0][-1])  # the arm moved
+
+
+def test_wrist_camera_tells_a_yaw_from_a_sideways_shift() -> None:
+    """key_insertion's tiled wall: a 5° pan and a sideways shift that put the lock at the same
+    image column give different views (on a featureless wall they would agree everywhere but
+    at the lock, and the policy, which gets no robot state, could not read its yaw)."""
+    from mitas_data.sim.tasks.base import rot
+
+    env = make_env("key_insertion", seed=0)
+    env.reset(seed=5)
+    task, cam = env.task, env._camera
+    lx, ly, lz = task.lock  # type: ignore[attr-defined]
+
+    def lock_column(ee: tuple[float, float, float, float]) -> float:
+        dx, dy = rot(-ee[3], lx - ee[0], ly - ee[1])
+        pc = cam._to_cam(np.array([[dx, dy, lz - ee[2]]]))[0]
+        return float(cam._k[1] + cam._k[0] * pc[0] / pc[2])
+
+    def view(ee: tuple[float, float, float, float]) -> np.ndarray:
+        rng = np.random.default_rng(0)  # the same noise frame for both views
+        args = (task.polygons(), task.outline(), task.nominal_in_hand, env._obj_top, rng)
+        return cam.render(ee, *args).astype(float)
+
+    straight = (lx - 120.0, ly, lz, 0.0)
+    yaw = math.radians(5.0)
+    target = lock_column(straight)
+
+    def offset(y: float) -> float:
+        return lock_column((straight[0], y, lz, yaw)) - target
+
+    lo, hi = ly - 40.0, ly + 40.0  # bisect the sideways shift that re-centres the lock
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if offset(mid) * offset(hi) <= 0 else (lo, mid)
+    panned = (straight[0], lo, lz, yaw)
+    assert abs(lock_column(panned) - lock_column(straight)) < 0.05
+    wall = np.abs(view(panned) - view(straight))[:30]  # top rows: wall only
+    assert wall.mean() > 3.0

@@ -5,6 +5,14 @@ The lock sits in a wall (normal -x) with a horizontal keyway, 0.25 mm clearance 
 impact burst in the events); a yaw error binds the blade against the keyway walls as it goes
 deeper (friction rises until the arm's push cannot overcome it); five spring pins click as the
 bitting slides past them. Success: tip depth >= 12 mm with key yaw error < 2 deg.
+
+The wall is tiled (25 mm tiles, grout lines fixed in the world, not to the lock). A flat,
+featureless wall would make the wrist camera's yaw nearly unobservable: a pan of the camera moves
+the lock in the image almost exactly as a sideways shift does, and the policy is given no robot
+state (paper, Sec. III). Real walls, doors and cabinets have edges and texture whose perspective
+gives the yaw away. Measured (the tiny wrist stem trained by direct regression on 2,000 rendered
+frames along expert paths, 300 held out): EE yaw read to 2.99 deg rms (R^2 0.81) on the flat wall,
+1.21 deg (R^2 0.97) on the tiled one. The grasp stays invisible to the camera either way.
 """
 
 from __future__ import annotations
@@ -31,6 +39,9 @@ PIN_FORCE_N = 0.35  # spring pins' sliding resistance
 PIN_DEPTHS_MM = (2.5, 5.5, 8.5, 11.5, 14.5)
 PIN_KICK_MM_S = 110.0
 WALL_X_MM = 450.0
+TILE_MM = 25.0  # wall tile pitch; grout lines 1.6 mm wide
+GROUT_MM = 1.6
+_WALL_GROUT_RGB = (120, 116, 108)
 
 
 def _circle(cx: float, cy: float, cz: float, r: float, n: int = 28) -> np.ndarray:
@@ -40,6 +51,20 @@ def _circle(cx: float, cy: float, cz: float, r: float, n: int = 28) -> np.ndarra
 
 def _rect(x: float, y0: float, y1: float, z0: float, z1: float) -> np.ndarray:
     return np.array([[x, y0, z0], [x, y1, z0], [x, y1, z1], [x, y0, z1]], float)
+
+
+def _wall_tiles() -> list[Polygon]:
+    """Grout lines of the tiled wall (world frame, just in front of the wall plane)."""
+    x, g = WALL_X_MM - 0.05, GROUT_MM / 2
+    rows = [
+        (_rect(x, -260.0, 260.0, zz - g, zz + g), _WALL_GROUT_RGB)
+        for zz in np.arange(0.0, 400.0, TILE_MM)
+    ]
+    cols = [
+        (_rect(x, yy - g, yy + g, 0.0, 400.0), _WALL_GROUT_RGB)
+        for yy in np.arange(-250.0, 251.0, TILE_MM)
+    ]
+    return rows + cols
 
 
 class KeyInsertion(Task):
@@ -206,6 +231,7 @@ class KeyInsertion(Task):
     def _scene(self) -> list[Polygon]:
         x, y, z = self.lock
         return [
+            *_wall_tiles(),
             (_rect(x, y - 22, y + 22, z - 35, z + 30), (150, 150, 158)),  # escutcheon plate
             (_circle(x - 2.0, y, z, 11.0), (190, 160, 70)),  # brass cylinder face
             (_circle(x - 2.2, y, z, 8.0), (170, 140, 60)),
