@@ -80,6 +80,10 @@ def test_ctrl_c_during_sim_recording_keeps_finished_episodes_only(tmp_path: Path
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # a background job (nohup, `make test &`) starts with SIGINT ignored, which the child
+        # would inherit: Python then never raises KeyboardInterrupt. A terminal's Ctrl-C is
+        # what is tested, so the child starts with the default disposition.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 240
     while not (out / "episode_000001.mcap").exists() and time.monotonic() < deadline:
