@@ -56,6 +56,11 @@ class ModelConfig:
     norm_groups: int = 8  # GroupNorm groups in the stems
     fusion_depth: int = 2  # pre-norm transformer layers over all sensor tokens
     extra_tokens: int = 4  # learned tokens per observation beyond the sensor grids
+    # subtract each stem's running mean token map (see MitasEncoder): what is the same in every
+    # observation (the fingers in the wrist view, the gel's rest state) carries no information;
+    # uncentred, it grows until it drowns what differs (False: the layout before centring)
+    centre_stems: bool = False
+    centre_momentum: float = 0.05  # EMA weight of each training step's mean token map
 
     # --- DiT head ------------------------------------------------------------------------
     depth: int = 10  # DiT blocks L
@@ -86,6 +91,8 @@ class ModelConfig:
             raise ConfigError(f"dim {self.dim} not divisible by heads {self.heads}", field="dim")
         if self.time_dim % 2:
             raise ConfigError("must be even (sin/cos halves)", field="time_dim")
+        if not 0.0 < self.centre_momentum <= 1.0:
+            raise ConfigError("must be in (0, 1]", field="centre_momentum")
         if self.mlp_ratio <= 0:
             raise ConfigError("must be > 0", field="mlp_ratio")
         if self.fusion_depth < 0 or self.extra_tokens < 0:
@@ -192,6 +199,7 @@ def preset(
             depth=3,
             time_dim=32,
             time_hidden=64,
+            centre_stems=True,
         )
         return base
     if name not in MODEL_KINDS:
@@ -205,6 +213,7 @@ def preset(
         model=name,  # type: ignore[arg-type]
         sensors=default if sensors is None else parse_sensors(sensors),
         cotrain=cotrain,
+        centre_stems=name in ("mitas", "vit-cnn"),
     )
 
 

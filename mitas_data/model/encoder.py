@@ -5,6 +5,18 @@ Tokens are concatenated in the fixed sensor order wrist, gelsight, evetac, follo
 V+G+E. The encoder holds one branch (stem + embedding) per sensor it was built with and can run
 on any subset of them: co-trained models run without Evetac simply by leaving that branch out.
 The vision-only ViT-CNN baseline is this encoder with the wrist branch alone.
+
+Stem centring (``ModelConfig.centre_stems``): each stem's output token map has a running mean
+(an EMA over training steps, one buffer (1, N, D) per sensor, saved with the weights) subtracted
+before the position and modality embeddings are added. Without it, what every observation
+shares (the fingers in the wrist view, the gel at rest) grows during training until it drowns
+what differs: measured on a tiny V+G policy after 2,500 steps, the conditioning tokens varied
+across observations by 1.1 % of their spread (59 % at initialisation), the head's output no
+longer depended on the observation (2e-5 change for permuted inputs against 0.13 for another
+noise draw), and the policy replayed the demonstrations' average. The mean is a training
+statistic, not a function of the batch: a sample's tokens never depend on the other samples,
+and the update (:meth:`MitasEncoder.update_centres`, once per optimiser step) averages over
+the global batch when training runs in several processes.
 """
 
 from __future__ import annotations
@@ -12,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import torch
+import torch.distributed as dist
 from torch import Tensor, nn
 
 from mitas_data.errors import DataError
@@ -44,6 +57,8 @@ def check_obs(obs: Mapping[str, Tensor], sensors: tuple[str, ...]) -> int:
 class MitasEncoder(nn.Module):
     """obs -> conditioning tokens (B, N, D)."""
 
+    centre_updates: Tensor  # buffer (with stem centring): optimiser steps folded in so far
+
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         d = config.dim
@@ -67,6 +82,46 @@ class MitasEncoder(nn.Module):
         nn.init.normal_(self.extra, std=0.02)
         self.fusion = Encoder(d, config.heads, config.mlp_hidden, config.fusion_depth)
         init_linear(self.fusion)
+        self.centred = config.centre_stems
+        self.momentum = config.centre_momentum
+        # the training steps' sum and count of stem token maps since the last update, per sensor
+        self._acc: dict[str, tuple[Tensor, int]] = {}
+        if self.centred:
+            for s in self.sensors:
+                rows, cols = TOKEN_GRIDS[s]
+                self.register_buffer(f"centre_{s}", torch.zeros(1, rows * cols, d))
+            self.register_buffer("centre_updates", torch.zeros((), dtype=torch.long))
+
+    def _stem(self, obs: Mapping[str, Tensor], sensor: str) -> Tensor:
+        """One sensor's stem output (B, N, D), centred when the model centres."""
+        z: Tensor = self.stems[sensor](obs[sensor])
+        if not self.centred:
+            return z
+        if self.training and torch.is_grad_enabled():
+            total, n = self._acc.get(sensor, (torch.zeros_like(z[:1]), 0))
+            self._acc[sensor] = (total + z.detach().sum(0, keepdim=True), n + z.shape[0])
+        centre: Tensor = getattr(self, f"centre_{sensor}")
+        return z - centre
+
+    @torch.no_grad()
+    def update_centres(self) -> None:
+        """Fold the stem outputs seen since the last call into the running means (the first
+        update takes the mean as it is). Call once per optimiser step on every process."""
+        if not self.centred:
+            return
+        world = dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
+        m = 1.0 if int(self.centre_updates) == 0 else self.momentum
+        for s in self.sensors:
+            centre: Tensor = getattr(self, f"centre_{s}")
+            total, n = self._acc.get(s, (torch.zeros_like(centre), 0))
+            count = torch.tensor([float(n)], device=centre.device)
+            if world:  # every process calls this once per step, with or without samples
+                dist.all_reduce(total)
+                dist.all_reduce(count)
+            if float(count) > 0:
+                centre.lerp_(total / count, m)
+        self._acc.clear()
+        self.centre_updates += 1
 
     def token_modalities(self, sensors: tuple[str, ...]) -> tuple[str, ...]:
         """Modality of every output token: sensor names and ``extra``."""
@@ -78,10 +133,10 @@ class MitasEncoder(nn.Module):
 
     def stem_tokens(self, obs: Mapping[str, Tensor], sensor: str) -> Tensor:
         """One sensor's tokens before fusion (B, rows·cols, D): its stem and embedding."""
-        return self.embeds[sensor](self.stems[sensor](obs[sensor]))  # type: ignore[no-any-return]
+        return self.embeds[sensor](self._stem(obs, sensor))  # type: ignore[no-any-return]
 
     def forward(self, obs: Mapping[str, Tensor], sensors: tuple[str, ...]) -> Tensor:
         batch = check_obs(obs, sensors)
-        tokens = [self.embeds[s](self.stems[s](obs[s])) for s in sensors]
+        tokens = [self.embeds[s](self._stem(obs, s)) for s in sensors]
         tokens.append(self.extra.expand(batch, -1, -1))
         return self.fusion(torch.cat(tokens, dim=1))

@@ -90,6 +90,12 @@ class MitasPolicy(nn.Module):
         )
 
     # --- bookkeeping -----------------------------------------------------------------------
+    def update_statistics(self) -> None:
+        """After each optimiser step: fold the step's stem outputs into the encoder's running
+        means (a no-op for models without stem centring)."""
+        if isinstance(self.encoder, MitasEncoder):
+            self.encoder.update_centres()
+
     def count_parameters(self) -> dict[str, int]:
         """Trainable parameters: ``perception`` (encoder), ``head`` and ``total``."""
         perc = sum(p.numel() for p in self.encoder.parameters() if p.requires_grad)

@@ -190,7 +190,7 @@ class SimEnv:
         self._j = j1
         t_end = self._step_t(self._k)
         self._log_pose(out, t_end, ticks[-1])
-        success = self.task.success()
+        success = bool(self.task.success())  # a task may compute it with numpy scalars
         self._done = success or self.task.failed() or self._k >= self.task.max_steps
         return StepResult(
             out, self._done, success, t_end, self.task.metrics() if self._done else {}

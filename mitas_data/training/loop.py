@@ -248,6 +248,7 @@ def _optimizer_step(
     loss.backward()
     grad = float(nn.utils.clip_grad_norm_(unwrap(model).parameters(), config.grad_clip))
     opt.step()
+    unwrap(model).update_statistics()
     return float(loss.detach()), grad
 
 

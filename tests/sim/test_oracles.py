@@ -17,6 +17,7 @@ def _success_rate(task: str, seeds: range, *, know_in_hand: bool) -> float:
             r = env.step(env.expert_action(know_in_hand=know_in_hand))
             if r.done:
                 break
+        assert type(r.success) is bool  # not numpy's bool_: results go into JSON as they are
         wins += r.success
     return wins / len(seeds)
 
