@@ -201,3 +201,54 @@ def test_loss_takes_explicit_noise_and_times() -> None:
     assert not torch.equal(given, policy.loss(batch, noise=x0, t=t.flip(0)))
     with pytest.raises(DataError):
         policy.loss(batch, noise=x0[:2], t=t)
+
+
+def test_stem_centring_subtracts_the_running_mean_of_every_stem() -> None:
+    """After one update, the centred stem outputs of the batch it saw average to zero, while the
+    stems' own outputs do not; more updates move the mean by the configured momentum."""
+    policy = build_model(preset("tiny", sensors="V+G"))
+    enc = policy.encoder
+    batch = make_batch(8)
+    policy.train()
+    policy.loss(batch, generator=torch.Generator().manual_seed(0))
+    policy.update_statistics()
+    policy.eval()
+    with torch.no_grad():
+        for s in ("wrist", "gelsight"):
+            raw = enc.stems[s](batch[s])
+            centred = enc._stem(batch, s)
+            assert raw.mean(0).abs().max() > 1e-2
+            assert centred.mean(0).abs().max() < 1e-5
+    before = enc.centre_wrist.clone()
+    other = make_batch(8, seed=1)
+    policy.train()
+    policy.loss(other, generator=torch.Generator().manual_seed(0))
+    policy.update_statistics()
+    with torch.no_grad():
+        seen = enc.stems["wrist"](other["wrist"]).mean(0, keepdim=True)
+    m = policy.config.centre_momentum
+    torch.testing.assert_close(enc.centre_wrist, (1 - m) * before + m * seen, atol=1e-5, rtol=0)
+    assert int(enc.centre_updates) == 2
+
+
+def test_centred_tokens_of_a_sample_do_not_depend_on_the_rest_of_the_batch() -> None:
+    policy = build_model(preset("tiny", sensors="V+G"))
+    batch = make_batch(4)
+    policy.train()
+    policy.loss(batch, generator=torch.Generator().manual_seed(0))
+    policy.update_statistics()
+    for mode in (True, False):
+        policy.train(mode)
+        with torch.no_grad():
+            whole = policy.encode(batch)
+            one = policy.encode({k: v[2:3] for k, v in batch.items()})
+        torch.testing.assert_close(whole[2:3], one, atol=1e-5, rtol=1e-5)
+
+
+def test_a_config_written_before_centring_builds_the_earlier_layout() -> None:
+    data = preset("tiny").to_dict()
+    del data["centre_stems"], data["centre_momentum"]
+    old = ModelConfig.from_dict(data)
+    assert not old.centre_stems
+    assert not any(k.startswith("encoder.centre") for k in build_model(old).state_dict())
+    assert any(k.startswith("encoder.centre") for k in build_model(preset("tiny")).state_dict())
