@@ -13,7 +13,8 @@ shares (the fingers in the wrist view, the gel at rest) grows during training un
 what differs: measured on a tiny V+G policy after 2,500 steps, the conditioning tokens varied
 across observations by 1.1 % of their spread (59 % at initialisation), the head's output no
 longer depended on the observation (2e-5 change for permuted inputs against 0.13 for another
-noise draw), and the policy replayed the demonstrations' average. The mean is a training
+noise draw, on training windows); with centring 68 % and 0.048 against 0.092
+(docs/evidence/key_insertion-kicks). The mean is a training
 statistic, not a function of the batch: a sample's tokens never depend on the other samples,
 and the update (:meth:`MitasEncoder.update_centres`, once per optimiser step) averages over
 the global batch when training runs in several processes.
