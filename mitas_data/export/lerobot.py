@@ -434,14 +434,16 @@ def numeric_stats(values: NDArray[np.floating[Any]] | NDArray[np.integer[Any]]) 
     return out
 
 
-def image_stats(hist: NDArray[np.int64]) -> dict[str, Any]:
-    """LeRobot stats of a video feature from per-channel value histograms ``[3, 256]``: values
-    in [0, 1], shaped (3, 1, 1) as nested lists; ``count`` = [pixels per channel]."""
-    v = np.arange(256, dtype=np.float64) / 255.0
-    n = hist.sum(axis=1).astype(np.float64)
-    mean = (hist * v).sum(axis=1) / n
-    std = np.sqrt(np.maximum((hist * v**2).sum(axis=1) / n - mean**2, 0.0))
-    cdf = np.cumsum(hist, axis=1) / n[:, None]
+def _channel_stats(
+    v: NDArray[np.float64],
+    hist: NDArray[np.int64],
+    mean: NDArray[np.float64],
+    std: NDArray[np.float64],
+    count: int,
+) -> dict[str, Any]:
+    """LeRobot stats per channel, shaped (C, 1, 1) as nested lists: min, max and quantiles
+    from the per-channel histograms ``hist`` [C, 256] over the bin values ``v`` (256,)."""
+    cdf = np.cumsum(hist, axis=1) / hist.sum(axis=1, keepdims=True)
 
     def per(values: NDArray[np.float64]) -> list[list[list[float]]]:
         return [[[float(x)]] for x in values]
@@ -451,11 +453,21 @@ def image_stats(hist: NDArray[np.int64]) -> dict[str, Any]:
         "max": per(np.array([v[np.flatnonzero(h)[-1]] for h in hist])),
         "mean": per(mean),
         "std": per(std),
-        "count": [int(n[0])],
+        "count": [count],
     }
     for q in QUANTILES:
         out[f"q{round(q * 100):02d}"] = per(v[np.argmax(cdf >= q, axis=1)])
     return out
+
+
+def image_stats(hist: NDArray[np.int64]) -> dict[str, Any]:
+    """LeRobot stats of a video feature from per-channel value histograms ``[3, 256]``: values
+    in [0, 1], shaped (3, 1, 1) as nested lists; ``count`` = [pixels per channel]."""
+    v = np.arange(256, dtype=np.float64) / 255.0
+    n = hist.sum(axis=1).astype(np.float64)
+    mean = (hist * v).sum(axis=1) / n
+    std = np.sqrt(np.maximum((hist * v**2).sum(axis=1) / n - mean**2, 0.0))
+    return _channel_stats(v, hist, mean, std, int(n[0]))
 
 
 def count_stats(
@@ -466,22 +478,7 @@ def count_stats(
     of the counts."""
     mean = totals / n
     std = np.sqrt(np.maximum(squares / n - mean**2, 0.0))
-    cdf = np.cumsum(hist, axis=1) / n
-    v = np.arange(256, dtype=np.float64)
-
-    def per(values: NDArray[np.float64]) -> list[list[list[float]]]:
-        return [[[float(x)]] for x in values]
-
-    out: dict[str, Any] = {
-        "min": per(np.array([v[np.flatnonzero(h)[0]] for h in hist])),
-        "max": per(np.array([v[np.flatnonzero(h)[-1]] for h in hist])),
-        "mean": per(mean),
-        "std": per(std),
-        "count": [n],
-    }
-    for q in QUANTILES:
-        out[f"q{round(q * 100):02d}"] = per(v[np.argmax(cdf >= q, axis=1)])
-    return out
+    return _channel_stats(np.arange(256, dtype=np.float64), hist, mean, std, n)
 
 
 def _hist(img: NDArray[np.uint8]) -> NDArray[np.int64]:
