@@ -209,12 +209,10 @@ def evaluate_sim(
             max_steps=max_steps,
             extra={"run": str(run)},
         )
-        rollouts.append(
-            Rollout(path, task, rec.seed, bool(rec.success), int(rec.steps), rec.metrics)
-        )
+        rollouts.append(Rollout(path, task, rec.seed, rec.success, rec.steps, rec.metrics))
         if progress is not None:
             progress(i + 1, episodes, rollouts[-1])
-    wins = sum(bool(r.success) for r in rollouts)
+    wins = sum(r.success for r in rollouts)
     result = SimEvaluation(
         Path(run), task, episodes, wins, wilson_interval(wins, episodes), rollouts
     )
