@@ -131,6 +131,11 @@ class CheckpointError(MitasError):
     """A checkpoint is corrupt, foreign, or made for another model or sensor set."""
 
 
+class ExportError(MitasError):
+    """A policy cannot be exported, or an exported policy file cannot be loaded (not ONNX,
+    not made by mitas, a newer format)."""
+
+
 class DeviceError(MitasError):
     """A device of the rig cannot be opened or read (absent, unplugged, missing driver).
 

@@ -16,7 +16,12 @@ from .._console import console, progress_bar
 
 def evaluate(
     run: Annotated[
-        Path, typer.Argument(help="Run folder (or checkpoint folder).", show_default=False)
+        Path,
+        typer.Argument(
+            help="Run folder, checkpoint folder, or a policy exported by `mitas export onnx` "
+            "(.onnx, for --sim and --rig).",
+            show_default=False,
+        ),
     ],
     data: Annotated[
         list[Path] | None, typer.Option("--data", help="Held-out episodes for offline metrics.")
@@ -39,16 +44,26 @@ def evaluate(
     seed: Annotated[int, typer.Option(help="Seed of noise and rollout resets.")] = 0,
     threads: Annotated[
         int | None,
-        typer.Option(min=1, help="Torch CPU threads; 1 is often fastest for batch-1 rollouts."),
+        typer.Option(
+            min=1,
+            help="CPU threads (torch, or ONNX Runtime for .onnx); 1 is often fastest for "
+            "batch-1 rollouts.",
+        ),
     ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace existing rollout files.")] = False,
 ) -> None:
     """Evaluate a trained policy: action MSE per dimension (--data), success rate (--sim), or
     closed-loop rollouts on a rig, each recorded as an episode (--rig FILE.toml)."""
-    if threads is not None:
+    exported = run.suffix == ".onnx"
+    if threads is not None and not exported:
         import torch
 
         torch.set_num_threads(threads)
+    if exported and data:
+        raise UsageError(
+            "offline metrics (--data) need the run folder; an exported policy runs --sim and --rig",
+            path=run,
+        )
     if rig is not None:
         if sim or data:
             raise UsageError("give exactly one of --data PATH..., --sim and --rig FILE.toml")
@@ -93,7 +108,10 @@ def evaluate(
         return
     from mitas_data.evaluation.closed_loop import evaluate_sim
 
-    target_dir = out or run / f"eval_sim_{task}"
+    target_dir = out or (
+        # an exported policy's results go beside it, named after it
+        run.with_name(f"{run.stem}_eval_sim_{task}") if exported else run / f"eval_sim_{task}"
+    )
     with progress_bar() as bar:
         job = bar.add_task(f"rollouts {task}", total=episodes)
         res = evaluate_sim(
@@ -105,6 +123,7 @@ def evaluate(
             n_act=n_act,
             flow_steps=flow_steps,
             overwrite=overwrite,
+            threads=threads,
             progress=lambda done, total, r: bar.update(job, completed=done),
         )
     lo, hi = res.ci95
@@ -138,7 +157,11 @@ def _eval_rig(
     from .record import render_episode
 
     config = load_rig_config(rig)
-    target = out or run / f"eval_rig_{config.name}"
+    target = out or (
+        run.with_name(f"{run.stem}_eval_rig_{config.name}")
+        if run.suffix == ".onnx"
+        else run / f"eval_rig_{config.name}"
+    )
     with contextlib.ExitStack() as stack:
         keys = stack.enter_context(KeyInput(sys.stdin.fileno())) if sys.stdin.isatty() else None
         res = evaluate_rig(

@@ -1,4 +1,5 @@
-"""``mitas export lerobot EPISODES... -o OUT``: mitas episodes → one LeRobot v3.0 dataset."""
+"""``mitas export lerobot EPISODES... -o OUT``: mitas episodes → one LeRobot v3.0 dataset;
+``mitas export onnx RUN -o policy.onnx``: a trained policy → one ONNX graph."""
 
 from __future__ import annotations
 
@@ -11,12 +12,13 @@ from mitas_data.episode.validate import episode_files
 from mitas_data.errors import UsageError
 from mitas_data.export import export_lerobot
 from mitas_data.export.lerobot import DATA_FILES_SIZE_IN_MB, VIDEO_FILES_SIZE_IN_MB
+from mitas_data.sensors import sensors_label
 
 from .._console import console, progress_bar
 
 export_app = typer.Typer(
     name="export",
-    help="Write mitas episodes in other dataset formats.",
+    help="Write mitas episodes in other dataset formats, trained policies as ONNX.",
     no_args_is_help=True,
 )
 
@@ -90,6 +92,42 @@ def lerobot(
         f"{fps} fps, videos {', '.join(result.streams) or 'none'}"
         + (", event counts" if result.event_counts else "")
         + f" ({result.seconds:.2f} s)",
+        highlight=False,
+    )
+
+
+@export_app.command("onnx")
+def onnx(
+    run: Annotated[
+        Path, typer.Argument(help="Run folder (or checkpoint folder).", show_default=False)
+    ],
+    out: Annotated[Path, typer.Option("-o", "--out", help="The .onnx file to write.")],
+    flow_steps: Annotated[
+        int, typer.Option(min=1, metavar="K", help="Euler steps unrolled in the graph.")
+    ] = 10,
+    int8: Annotated[
+        bool,
+        typer.Option(
+            "--int8",
+            help="int8 weights for every matrix product (activations quantised per call); "
+            "faster on CPU, approximate: see docs/deploy.md.",
+        ),
+    ] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing file.")] = False,
+) -> None:
+    """Export the deployed policy as one ONNX graph (encoder, K Euler steps, de-normalisation;
+    inputs in the model's units, see mitas_data/export/onnx.py), checked against PyTorch with
+    ONNX Runtime; run it with `mitas eval policy.onnx --sim` or `--rig FILE.toml`."""
+    from mitas_data.export.onnx import export_onnx
+
+    with progress_bar() as progress:
+        progress.add_task("export onnx", total=None)
+        result = export_onnx(run, out, flow_steps=flow_steps, int8=int8, overwrite=overwrite)
+    console.print(
+        f"[green]ok[/] {result.path}: {sensors_label(result.sensors)}, K = {result.flow_steps}, "
+        f"{'int8, ' if result.int8 else ''}{result.bytes / 1e6:.1f} MB, "
+        f"max |ONNX - torch| {result.max_abs_diff:.1e} "
+        "(normalised actions)",
         highlight=False,
     )
 

@@ -19,13 +19,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from mitas_data.data.live import ObservationBuffer
 from mitas_data.errors import ConfigError, EpisodeWriteError
-from mitas_data.evaluation.runs import LoadedRun, load_run
-from mitas_data.functional import minmax_unnormalize
-from mitas_data.training.sampling import step_generator
+from mitas_data.evaluation.planners import Planner, load_planner
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,27 +96,24 @@ def wilson_interval(successes: int, n: int, *, z: float = 1.959964) -> tuple[flo
 
 
 class PolicyActor:
-    """Turns sensor samples into actions with a loaded run (receding-horizon chunks)."""
+    """Turns sensor samples into actions with a planner (receding-horizon chunks)."""
 
     def __init__(
         self,
-        loaded: LoadedRun,
+        planner: Planner,
         *,
         event_hw: tuple[int, int],
         n_act: int,
         flow_steps: int,
         seed: int,
     ) -> None:
-        if not 1 <= n_act <= loaded.policy.config.horizon:
-            raise ConfigError(
-                f"must be in 1..{loaded.policy.config.horizon}, got {n_act}", field="n_act"
-            )
-        self.loaded = loaded
-        self.buffer = ObservationBuffer(loaded.window, loaded.sensors, event_hw=event_hw)
+        self.planner = planner
+        if not 1 <= n_act <= self.planner.horizon:
+            raise ConfigError(f"must be in 1..{planner.horizon}, got {n_act}", field="n_act")
+        self.buffer = ObservationBuffer(planner.window, planner.sensors, event_hw=event_hw)
         self.n_act, self.flow_steps, self.seed = n_act, flow_steps, seed
         self._plan: list[np.ndarray] = []
         self._plans = 0
-        self.device = next(loaded.policy.parameters()).device
 
     def observe(self, samples: dict[str, list[tuple[int, Any]]]) -> None:
         self.buffer.add(samples)
@@ -129,18 +123,13 @@ class PolicyActor:
         if not self.buffer.ready():
             return np.zeros(4)
         if not self._plan:
-            obs = {
-                k: torch.from_numpy(v)[None].to(self.device)
-                for k, v in self.buffer.observation(t_ns).items()
-            }
-            chunk = self.loaded.policy.sample(
-                obs, steps=self.flow_steps, generator=step_generator(self.seed, self._plans, 3)
+            acts = self.planner.plan(
+                self.buffer.observation(t_ns),
+                seed=self.seed,
+                index=self._plans,
+                flow_steps=self.flow_steps,
             )
             self._plans += 1
-            stats = self.loaded.stats.action
-            acts = minmax_unnormalize(chunk[0].cpu().numpy(), stats.min, stats.max).astype(
-                np.float64
-            )
             self._plan = list(acts[: self.n_act])
         return self._plan.pop(0)
 
@@ -157,16 +146,18 @@ def evaluate_sim(
     overwrite: bool = False,
     device: str = "cpu",
     max_steps: int | None = None,
+    threads: int | None = None,
     progress: Callable[[int, int, Rollout], None] | None = None,
 ) -> SimEvaluation:
     """Run ``episodes`` closed-loop rollouts of ``run`` on ``task``; episodes and a JSON summary
     (``eval_sim.json``) go to ``out``. ``max_steps`` cuts rollouts shorter than the task's own
-    time limit (a cut rollout that has not succeeded counts as a failure)."""
+    time limit (a cut rollout that has not succeeded counts as a failure). ``run`` may be a run
+    folder or an exported ``.onnx`` policy (``threads``: ONNX Runtime's threads)."""
     from mitas_data.sim import make_env
     from mitas_data.sim.record import episode_file_name, episode_seed, record_sim_episode
 
-    loaded = load_run(run, device=device)
-    seen = loaded.checkpoint.meta.get("data", {}).get("tasks")
+    planner = load_planner(run, device=device, threads=threads)
+    seen = planner.trained_tasks
     if seen and task not in seen:
         warnings.warn(
             f"{run}: evaluating on {task!r}, a task this run was never trained on "
@@ -186,7 +177,7 @@ def evaluate_sim(
     limit = np.array([cfg.hard_step_m] * 3 + [cfg.hard_step_rad])
     for i, path in enumerate(targets):
         actor = PolicyActor(
-            loaded,
+            planner,
             event_hw=(cfg.evetac.height, cfg.evetac.width),
             n_act=n_act,
             flow_steps=flow_steps,

@@ -26,26 +26,25 @@ from mitas_data.rig.teleop import KeyInput
 
 
 class PolicyTeleop:
-    """A loaded run as a teleop: ``observe`` (writer thread) and ``action`` (control loop)."""
+    """A policy actor as a teleop: ``observe`` (writer thread) and ``action`` (control loop)."""
 
     def __init__(self, actor: Any, *, run: Path) -> None:
         self.actor = actor
         self.operator = f"policy:{run.name}"
         self._inbox: list[Sample] = []
         self._lock = threading.Lock()
-        window = actor.loaded.window
-        self._streams = {window.stream_of(s) for s in actor.loaded.sensors} | {"action"}
+        planner = actor.planner
+        self._streams = {planner.window.stream_of(s) for s in planner.sensors} | {"action"}
 
     def open(self) -> None:
         """Run one plan on a blank observation, so the first real plan is not the slow one
-        (torch's first call)."""
-        import torch
-
+        (the runtime's first call)."""
         from mitas_data.data.live import ObservationBuffer
         from mitas_data.episode.spec import EVENT_DTYPE
 
-        loaded = self.actor.loaded
-        buf = ObservationBuffer(loaded.window, loaded.sensors, event_hw=self.actor.buffer.event_hw)
+        planner = self.actor.planner
+        hw = self.actor.buffer.event_hw
+        buf = ObservationBuffer(planner.window, planner.sensors, event_hw=hw)
         t = 10**9
         rgb = np.zeros((120, 160, 3), np.uint8)
         buf.add(
@@ -56,11 +55,7 @@ class PolicyTeleop:
                 "evetac": [(t, np.zeros(0, EVENT_DTYPE))],
             }
         )
-        dev = self.actor.device
-        obs = {k: torch.from_numpy(v)[None].to(dev) for k, v in buf.observation(t).items()}
-        gen = torch.Generator(device=dev).manual_seed(0)
-        with torch.no_grad():
-            loaded.policy.sample(obs, steps=self.actor.flow_steps, generator=gen)
+        planner.plan(buf.observation(t), seed=0, index=0, flow_steps=self.actor.flow_steps)
 
     def observe(self, sample: Sample) -> None:
         if sample.stream in self._streams:
@@ -140,15 +135,15 @@ def evaluate_rig(
     simulated robot, from its task. ``threads``: torch CPU threads (default 1: intra-op
     threads spinning beside the recorder's threads slow a CPU plan down by 10-100×; None keeps
     torch's setting)."""
-    if threads is not None:
+    from mitas_data.evaluation.closed_loop import PolicyActor
+    from mitas_data.evaluation.planners import load_planner
+    from mitas_data.sim.record import episode_seed
+
+    if threads is not None and Path(run).suffix != ".onnx":
         import torch
 
         torch.set_num_threads(threads)
-    from mitas_data.evaluation.closed_loop import PolicyActor
-    from mitas_data.evaluation.runs import load_run
-    from mitas_data.sim.record import episode_seed
-
-    loaded = load_run(Path(run), device=device)
+    planner = load_planner(Path(run), device=device, threads=threads)
     ev = next((s for s in config.sources if s.name == "evetac"), None)
     hw = (0, 0)
     if ev is not None:
@@ -164,7 +159,7 @@ def evaluate_rig(
     results: list[RigEpisode] = []
     for i in range(episodes):
         actor = PolicyActor(
-            loaded, event_hw=hw, n_act=n_act, flow_steps=flow_steps, seed=episode_seed(seed, i)
+            planner, event_hw=hw, n_act=n_act, flow_steps=flow_steps, seed=episode_seed(seed, i)
         )
         teleop = PolicyTeleop(actor, run=Path(run))
         results += record_rig(

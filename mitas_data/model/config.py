@@ -69,6 +69,10 @@ class ModelConfig:
     time_dim: int = 128  # d_t: sinusoidal time embedding and its MLP output
     time_hidden: int = 512  # hidden width of the time MLP
     time_scale: float = 1000.0  # flow time t in [0, 1] is embedded as t * time_scale
+    #: conditional mean prior (``mitas_data.model.prior``): the chunk is mu(C) + a flow-matched
+    #: residual, mu regressed by MSE from the pooled tokens (False: the paper's plain flow head)
+    mean_prior: bool = False
+    prior_weight: float = 1.0  # weight of the prior's MSE beside the flow-matching loss
 
     # --- Sparsh-X / ViT baselines ----------------------------------------------------------
     sparsh_uni_depth: int = 8  # unimodal layers per modality
@@ -93,6 +97,8 @@ class ModelConfig:
             raise ConfigError("must be even (sin/cos halves)", field="time_dim")
         if not 0.0 < self.centre_momentum <= 1.0:
             raise ConfigError("must be in (0, 1]", field="centre_momentum")
+        if self.prior_weight < 0:
+            raise ConfigError("must be >= 0", field="prior_weight")
         if self.mlp_ratio <= 0:
             raise ConfigError("must be > 0", field="mlp_ratio")
         if self.fusion_depth < 0 or self.extra_tokens < 0:

@@ -137,7 +137,8 @@ class MitasEncoder(nn.Module):
         return self.embeds[sensor](self._stem(obs, sensor))  # type: ignore[no-any-return]
 
     def forward(self, obs: Mapping[str, Tensor], sensors: tuple[str, ...]) -> Tensor:
-        batch = check_obs(obs, sensors)
+        check_obs(obs, sensors)
         tokens = [self.embeds[s](self._stem(obs, s)) for s in sensors]
-        tokens.append(self.extra.expand(batch, -1, -1))
+        # the batch size from a tensor, not an int: a traced (ONNX) graph keeps it dynamic
+        tokens.append(self.extra.expand(tokens[0].shape[0], -1, -1))
         return self.fusion(torch.cat(tokens, dim=1))

@@ -12,6 +12,11 @@ exactly the deployed V+G path (no Evetac stem, no Evetac tokens); the other half
 sensors. Predictions of both halves are put back in batch order and one masked MSE
 is taken over the whole batch. ``deployed()`` returns the V+G policy without the Evetac branch;
 it computes exactly what the co-trained model computes when run without Evetac.
+
+Mean prior (``config.mean_prior``, :mod:`mitas_data.model.prior`): the chunk is ``mu(C) + r``;
+``loss`` adds the prior's masked MSE (``config.prior_weight``) to the flow-matching loss of the
+residual ``r = x1 - mu(C)`` (``mu`` detached there), and ``sample`` adds ``mu(C)`` to the
+integrated residual.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from mitas_data.model.config import ModelConfig, with_sensors
 from mitas_data.model.dit import DiTHead
 from mitas_data.model.encoder import MitasEncoder
 from mitas_data.model.flow import euler_integrate, euler_times, flow_pair, masked_mse
+from mitas_data.model.prior import MeanPrior
 
 
 @dataclass(frozen=True)
@@ -88,6 +94,10 @@ class MitasPolicy(nn.Module):
             time_hidden=config.time_hidden,
             time_scale=config.time_scale,
         )
+        # conditional mean prior (config.mean_prior): chunk = prior(C) + flow-matched residual
+        self.prior = (
+            MeanPrior(config.dim, config.horizon, config.action_dim) if config.mean_prior else None
+        )
 
     # --- bookkeeping -----------------------------------------------------------------------
     def update_statistics(self) -> None:
@@ -99,12 +109,17 @@ class MitasPolicy(nn.Module):
     def count_parameters(self) -> dict[str, int]:
         """Trainable parameters: ``perception`` (encoder), ``head`` and ``total``."""
         perc = sum(p.numel() for p in self.encoder.parameters() if p.requires_grad)
-        head = sum(p.numel() for p in self.head.parameters() if p.requires_grad)
+        head = sum(p.numel() for p in self._head_parameters() if p.requires_grad)
         return {"perception": perc, "head": head, "total": perc + head}
 
     def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
-        """``encoder`` and ``head`` parameters (the paper trains them at 1e-5 and 1e-4)."""
-        return {"encoder": list(self.encoder.parameters()), "head": list(self.head.parameters())}
+        """``encoder`` and ``head`` parameters (the paper trains them at 1e-5 and 1e-4); the
+        mean prior, when there is one, counts as head."""
+        return {"encoder": list(self.encoder.parameters()), "head": self._head_parameters()}
+
+    def _head_parameters(self) -> list[nn.Parameter]:
+        params = list(self.head.parameters())
+        return params + (list(self.prior.parameters()) if self.prior is not None else [])
 
     def _sensors(self, sensors: tuple[str, ...] | None) -> tuple[str, ...]:
         if sensors is None:
@@ -172,16 +187,31 @@ class MitasPolicy(nn.Module):
                 raise DataError(f"drop_evetac {tuple(drop.shape)} does not fit the batch ({b},)")
             drop = drop.to(device="cpu", dtype=torch.bool)
             pred = torch.empty_like(x1)
+            mu = torch.zeros_like(x1)
             for rows, group_sensors in ((drop, cfg.sensors), (~drop, self.encoder.sensors)):
                 idx = rows.nonzero().squeeze(1).to(dev)
                 if idx.numel() == 0:
                     continue
                 obs = {k: v[idx] for k, v in batch.items() if k in group_sensors}
-                pred[idx] = self.head(xt[idx], t[idx], self.encode(obs, group_sensors))
+                cond = self.encode(obs, group_sensors)
+                if self.prior is not None:
+                    mu[idx] = self.prior(cond)
+                pred[idx] = self.head(self._residual(xt[idx], t[idx], mu[idx]), t[idx], cond)
         else:
             sensors = cfg.sensors if sensors is None else sensors
-            pred = self.head(xt, t, self.encode(batch, sensors))
-        return masked_mse(pred, u, batch.get("action_mask"))
+            cond = self.encode(batch, sensors)
+            mu = self.prior(cond) if self.prior is not None else torch.zeros_like(x1)
+            pred = self.head(self._residual(xt, t, mu), t, cond)
+        mask = batch.get("action_mask")
+        if self.prior is None:
+            return masked_mse(pred, u, mask)
+        # the flow matches the residual x1 - mu (mu detached: its own MSE trains it)
+        return masked_mse(pred, u - mu.detach(), mask) + cfg.prior_weight * masked_mse(mu, x1, mask)
+
+    @staticmethod
+    def _residual(xt: Tensor, t: Tensor, mu: Tensor) -> Tensor:
+        """x_t of the residual path: x_t = t*x1 + (1-t)*x0 -> t*(x1 - mu) + (1-t)*x0."""
+        return xt - t.view(-1, 1, 1) * mu.detach()
 
     # --- inference -------------------------------------------------------------------------
     def _noise(self, batch: int, device: torch.device, generator: torch.Generator | None) -> Tensor:
@@ -258,6 +288,8 @@ class MitasPolicy(nn.Module):
                 return self.head(x, t, cond, capture_list(step))
 
         actions = euler_integrate(velocity, x0, steps)
+        if self.prior is not None:
+            actions = actions + self.prior(cond)
         if capture_at is None:
             return actions, None
         weights = torch.stack([torch.stack(layers) for layers in captured])

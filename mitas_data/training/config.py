@@ -44,6 +44,8 @@ class TrainConfig:
     start_steps: int = 0  # the first N control steps of every episode ...
     start_repeat: int = 1  # ... are drawn this many times as often (1: every window alike)
     window: dict[str, Any] = field(default_factory=dict)  # WindowConfig overrides
+    #: ModelConfig overrides on top of the preset, e.g. {mean_prior = true, fusion_depth = 1}
+    model_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "val_batches"):
@@ -74,10 +76,21 @@ class TrainConfig:
             )
 
     def model_config(self) -> ModelConfig:
-        """The architecture this run trains."""
+        """The architecture this run trains: the preset, then ``model_options`` on top."""
         if self.preset == "tiny":
-            return tiny_model(self.model, sensors=self.sensors, cotrain=self.cotrain)
-        return preset(self.model, sensors=self.sensors, cotrain=self.cotrain)
+            base = tiny_model(self.model, sensors=self.sensors, cotrain=self.cotrain)
+        else:
+            base = preset(self.model, sensors=self.sensors, cotrain=self.cotrain)
+        if not self.model_options:
+            return base
+        fixed = {"model", "sensors", "cotrain"} & set(self.model_options)
+        if fixed:
+            raise ConfigError(
+                f"set {', '.join(sorted(fixed))} as training options, not model options",
+                field="model_options",
+            )
+        data = {**base.to_dict(), **self.model_options}
+        return ModelConfig.from_dict(data)
 
     def window_config(self) -> WindowConfig:
         return WindowConfig.from_dict(self.window)

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import pytest
@@ -252,3 +253,70 @@ def test_a_config_written_before_centring_builds_the_earlier_layout() -> None:
     assert not old.centre_stems
     assert not any(k.startswith("encoder.centre") for k in build_model(old).state_dict())
     assert any(k.startswith("encoder.centre") for k in build_model(preset("tiny")).state_dict())
+
+
+def _prior_policy(**kw: Any) -> MitasPolicy:
+    return build_model(replace(preset("tiny", sensors="V+G", **kw), mean_prior=True))
+
+
+def test_mean_prior_chunk_is_the_prior_plus_the_integrated_residual() -> None:
+    """sample = mu(C) + Euler-integrated residual: with the head's velocity still zero (its
+    output layer starts at zero) the chunk is exactly the start noise plus the prior."""
+    policy = _prior_policy().eval()
+    batch = make_batch(3)
+    noise = torch.randn(3, 16, 4, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        mu = policy.prior(policy.encode(batch))  # type: ignore[misc]
+        for cached in (True, False):
+            chunk = policy.sample(batch, steps=3, noise=noise, cached=cached)
+            torch.testing.assert_close(chunk, noise + mu, atol=1e-6, rtol=0)
+    assert mu.abs().max() > 1e-3  # the prior is not zero at initialisation
+
+
+def test_mean_prior_loss_is_residual_flow_plus_weighted_prior_mse() -> None:
+    from mitas_data.model.flow import flow_pair, masked_mse
+
+    policy = _prior_policy()
+    perturb_zero_init(policy, seed=2)
+    batch = make_batch(3, seed=4)
+    g = torch.Generator().manual_seed(9)
+    x0, t = torch.randn(3, 16, 4, generator=g), torch.rand(3, generator=g)
+    x1, mask = batch["action"], batch.get("action_mask")
+    with torch.no_grad():
+        cond = policy.encode(batch)
+        mu = policy.prior(cond)  # type: ignore[misc]
+        xt, u = flow_pair(x1 - mu, x0, t)
+        want = masked_mse(policy.head(xt, t, cond), u, mask) + masked_mse(mu, x1, mask)
+        got = policy.loss(batch, noise=x0, t=t)
+    torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-6)
+
+
+def test_mean_prior_learns_the_chunk_of_each_observation() -> None:
+    """Two observations with different chunks: after a few steps the prior tells them apart."""
+    torch.manual_seed(0)
+    policy = _prior_policy()
+    batch = make_batch(2, seed=3)
+    batch["action"] = torch.stack([torch.full((16, 4), 0.5), torch.full((16, 4), -0.5)])
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    for step in range(40):
+        loss = policy.loss(batch, generator=torch.Generator().manual_seed(step))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    policy.eval()
+    with torch.no_grad():
+        mu = policy.prior(policy.encode(batch))  # type: ignore[misc]
+    real = batch["action_mask"]  # padded steps carry no target
+    err = (mu - batch["action"]).abs()[real]
+    assert err.mean() < 0.1 and err.max() < 0.3, mu.mean((1, 2))
+
+
+def test_cotrained_mean_prior_policy_without_evetac_equals_deployed() -> None:
+    policy = _prior_policy(cotrain=True).eval()
+    perturb_zero_init(policy, seed=6)
+    batch = make_batch(2)
+    noise = torch.randn(2, 16, 4, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        full = policy.sample(batch, steps=2, noise=noise, sensors=("wrist", "gelsight"))
+        deployed = policy.deployed().eval().sample(batch, steps=2, noise=noise)
+    torch.testing.assert_close(full, deployed, atol=1e-6, rtol=0)

@@ -310,3 +310,23 @@ def test_whole_batch_loader_gives_the_per_item_loss(data: Path) -> None:
         a = policy_loss(model, whole, cfg, 0, env)
         b = policy_loss(model, items, cfg, 0, env)
     assert torch.equal(a, b) and torch.isfinite(a)
+
+
+def test_model_options_reach_the_trained_and_reloaded_model(tmp_path: Path, data: Path) -> None:
+    cfg = TrainConfig(
+        **{
+            **CFG.to_dict(),
+            "betas": CFG.betas,
+            "sensors": "V+G",
+            "steps": 2,
+            "model_options": {"mean_prior": True, "prior_weight": 0.5},
+        }
+    )
+    assert cfg.model_config().mean_prior and cfg.model_config().prior_weight == 0.5
+    train([data], tmp_path / "prior", cfg)
+    loaded = load_run(tmp_path / "prior")
+    assert loaded.policy.prior is not None and loaded.policy.config.prior_weight == 0.5
+    with pytest.raises(ConfigError, match="prior_wieght"):
+        TrainConfig(model_options={"prior_wieght": 1.0})
+    with pytest.raises(ConfigError, match="sensors"):
+        TrainConfig(model_options={"sensors": ["wrist"]})

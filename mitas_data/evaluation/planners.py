@@ -1,0 +1,80 @@
+"""Planners: what turns one observation into an action chunk in physical units.
+
+Closed-loop evaluation (:class:`~mitas_data.evaluation.closed_loop.PolicyActor`) asks a planner
+for a chunk whenever the previous one is used up. Two kinds exist:
+
+- :class:`TorchPlanner`: a trained run folder (``load_run``), the policy in PyTorch;
+- :class:`~mitas_data.evaluation.onnx_policy.OnnxPolicy`: a file written by
+  ``mitas export onnx``, run by ONNX Runtime without torch.
+
+:func:`load_planner` picks by the path (``*.onnx`` files are exported policies).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mitas_data.data.windows import WindowConfig
+
+if TYPE_CHECKING:
+    from mitas_data.evaluation.runs import LoadedRun
+
+
+class Planner(Protocol):
+    """One observation -> a chunk of physical actions."""
+
+    sensors: tuple[str, ...]
+    window: WindowConfig
+    horizon: int
+    trained_tasks: list[str]
+
+    def plan(
+        self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int
+    ) -> NDArray[np.float64]:
+        """Actions (H, 4) [m, m, m, rad] for ``obs`` (sensor -> one observation array); the
+        flow's start noise is a pure function of (seed, index)."""
+        ...
+
+
+class TorchPlanner:
+    """A loaded run as a planner (noise from ``step_generator(seed, index, 3)``)."""
+
+    def __init__(self, loaded: LoadedRun) -> None:
+        self.loaded = loaded
+        self.sensors = loaded.sensors
+        self.window = loaded.window
+        self.horizon = loaded.policy.config.horizon
+        self.trained_tasks = list(loaded.checkpoint.meta.get("data", {}).get("tasks") or [])
+        self.device = next(loaded.policy.parameters()).device
+
+    def plan(
+        self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int
+    ) -> NDArray[np.float64]:
+        import torch
+
+        from mitas_data.functional import minmax_unnormalize
+        from mitas_data.training.sampling import step_generator
+
+        batch = {k: torch.from_numpy(v)[None].to(self.device) for k, v in obs.items()}
+        chunk = self.loaded.policy.sample(
+            batch, steps=flow_steps, generator=step_generator(seed, index, 3)
+        )
+        stats = self.loaded.stats.action
+        acts = minmax_unnormalize(chunk[0].cpu().numpy(), stats.min, stats.max)
+        return acts.astype(np.float64)
+
+
+def load_planner(path: str | Path, *, device: str = "cpu", threads: int | None = None) -> Planner:
+    """A run folder / checkpoint folder (PyTorch) or an exported ``.onnx`` policy."""
+    path = Path(path)
+    if path.suffix == ".onnx":
+        from mitas_data.evaluation.onnx_policy import OnnxPolicy
+
+        return OnnxPolicy(path, threads=threads)
+    from mitas_data.evaluation.runs import load_run
+
+    return TorchPlanner(load_run(path, device=device))

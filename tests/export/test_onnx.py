@@ -1,0 +1,168 @@
+"""``mitas export onnx``: one graph per policy, equal to PyTorch, runnable without torch."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mitas_cli.main import main
+from mitas_data.data.dataset import WindowDataset, find_episodes
+from mitas_data.errors import (
+    CheckpointError,
+    DataError,
+    ExportError,
+    OutputExistsError,
+    UsageError,
+)
+from mitas_data.evaluation.onnx_policy import OnnxPolicy
+from mitas_data.evaluation.runs import load_run
+from mitas_data.export.onnx import export_onnx
+from mitas_data.sim import record_sim
+from mitas_data.training.config import TrainConfig
+from mitas_data.training.loop import train
+
+pytest.importorskip("onnxruntime")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    """(episodes, run, exported .onnx): a tiny V+G+E run with the mean prior, trained at a
+    high learning rate for a few steps so that every layer holds non-trivial weights."""
+    root = tmp_path_factory.mktemp("onnx")
+    record_sim(root / "eps", task="key_insertion", episodes=3, seed=5)
+    cfg = TrainConfig(
+        preset="tiny",
+        sensors="V+G+E",
+        steps=3,
+        batch_size=4,
+        val_fraction=0.0,
+        lr_policy=2e-2,
+        lr_encoder=2e-2,
+        warmup_steps=1,
+        model_options={"mean_prior": True},
+    )
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MITAS_CACHE_DIR", str(root / "cache"))
+        train([root / "eps"], root / "run", cfg)
+    export_onnx(root / "run", root / "policy.onnx", flow_steps=4)
+    return root / "eps", root / "run", root / "policy.onnx"
+
+
+def test_exported_graph_equals_the_policy_on_recorded_windows(
+    trained: tuple[Path, Path, Path],
+) -> None:
+    eps, run, onnx_path = trained
+    loaded = load_run(run)
+    policy = OnnxPolicy(onnx_path, threads=1)
+    assert policy.sensors == loaded.sensors and policy.flow_steps == 4
+    assert policy.window == loaded.window
+    ds = WindowDataset(find_episodes([eps]), sensors=loaded.sensors, config=loaded.window,
+                       stats=loaded.stats)  # fmt: skip
+    rows = list(range(0, len(ds), max(1, len(ds) // 12)))[:12]
+    batch = ds.batch(rows)
+    obs = {s: np.asarray(batch[s], np.float32) for s in loaded.sensors}
+    noise = policy.noise(7, 0, batch=len(rows))
+    got, actions = policy.run(obs, noise)
+    with torch.no_grad():
+        want = loaded.policy.sample(
+            {s: torch.from_numpy(v) for s, v in obs.items()}, steps=4, noise=torch.from_numpy(noise)
+        ).numpy()
+    assert np.abs(got - want).max() < 1e-4
+    # not trivially equal: the chunk depends on the observation and the head moved the noise
+    assert np.abs(got - got[::-1]).max() > 1e-3 and np.abs(got - noise).max() > 1e-2
+    lo, hi = policy.action_min, policy.action_max
+    np.testing.assert_allclose(actions, (got + 1) * 0.5 * (hi - lo) + lo, rtol=1e-5, atol=1e-7)
+    one = policy.plan({s: v[0] for s, v in obs.items()}, seed=7, index=0)
+    np.testing.assert_allclose(one, actions[0], rtol=1e-5, atol=1e-7)
+
+
+def test_exported_policy_runs_without_torch(trained: tuple[Path, Path, Path]) -> None:
+    _, _, onnx_path = trained
+    code = f"""
+import sys
+sys.modules["torch"] = None  # any import of torch fails
+import numpy as np
+from mitas_data.evaluation.onnx_policy import OnnxPolicy
+from mitas_data.sensors import INPUT_SHAPES
+p = OnnxPolicy({str(onnx_path)!r}, threads=1)
+obs = {{s: np.zeros(INPUT_SHAPES[s], np.float32) for s in p.sensors}}
+print(p.plan(obs, seed=0).shape)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "(16, 4)"
+
+
+def test_observations_of_another_sensor_set_or_shape_are_refused(
+    trained: tuple[Path, Path, Path],
+) -> None:
+    from mitas_data.sensors import INPUT_SHAPES
+
+    policy = OnnxPolicy(trained[2])
+    good = {s: np.zeros(INPUT_SHAPES[s], np.float32) for s in policy.sensors}
+    with pytest.raises(DataError, match="needs a 'evetac'") as err:
+        policy.plan({k: v for k, v in good.items() if k != "evetac"})
+    assert err.value.stream == "evetac"
+    shape = r"gelsight has shape \(6, 60, 80\), policy.onnx takes \(B, 6, 120, 160\)"
+    with pytest.raises(DataError, match=shape):
+        policy.plan({**good, "gelsight": np.zeros((6, 60, 80), np.float32)})
+    with pytest.raises(DataError, match="takes wrist, gelsight, evetac"):
+        policy.plan({**good, "depth": np.zeros((1,), np.float32)})
+    with pytest.raises(DataError, match="noise"):
+        policy.run({k: v[None] for k, v in good.items()}, np.zeros((1, 8, 4), np.float32))
+
+
+def test_sim_rollout_of_the_exported_policy_is_a_valid_episode(
+    trained: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    from mitas_data.episode.validate import validate_episode
+    from mitas_data.evaluation.closed_loop import evaluate_sim
+
+    res = evaluate_sim(trained[2], episodes=1, out=tmp_path, flow_steps=4, max_steps=12, threads=1)
+    assert res.episodes == 1
+    assert validate_episode(res.rollouts[0].path) == []
+    summary = json.loads((tmp_path / "eval_sim.json").read_text())
+    assert summary["episodes"] == 1
+    with pytest.raises(Exception, match="K = 4"):
+        evaluate_sim(trained[2], episodes=1, out=tmp_path / "k", flow_steps=10, max_steps=4)
+
+
+def test_missing_foreign_or_existing_targets_write_nothing(
+    trained: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    _, run, onnx_path = trained
+    target = tmp_path / "p.onnx"
+    with pytest.raises(UsageError, match="no such run"):
+        export_onnx(tmp_path / "no-run", target)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "meta.json").write_text('{"format": "something else"}')
+    with pytest.raises(CheckpointError):
+        export_onnx(foreign, target)
+    assert not target.exists() and not list(tmp_path.glob(".p.onnx*"))
+    before = onnx_path.read_bytes()
+    with pytest.raises(OutputExistsError):
+        export_onnx(run, onnx_path)
+    assert onnx_path.read_bytes() == before
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a graph")
+    with pytest.raises(ExportError, match="not an ONNX model"):
+        OnnxPolicy(junk)
+
+
+def test_cli_export_and_eval_of_an_exported_policy(
+    trained: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    eps, run, _ = trained
+    out = tmp_path / "cli.onnx"
+    assert main(["export", "onnx", str(run), "-o", str(out), "--flow-steps", "2"]) == 0
+    assert "V+G+E, K = 2" in capsys.readouterr().out
+    assert OnnxPolicy(out).flow_steps == 2
+    assert main(["export", "onnx", str(run), "-o", str(out)]) == 2  # exists
+    assert main(["eval", str(out), "--data", str(eps)]) == 2
+    assert "need the run folder" in capsys.readouterr().err
