@@ -20,7 +20,9 @@ slow every wall-clock figure; the matmul rate shows when they did).
 Run: ``PYTHONPATH=. .venv/bin/python bench/inference.py [--runs N] [--threads T] [--json]``
 (``--only "vit V"`` times MiTaS V+G+E and that one variant).
 The last line is ``speedup_vs_naive: R`` for MiTaS V+G+E on the CPU (targets on a 2-core CPU:
-p50 <= 130 ms and R >= 1.5).
+p50 <= 130 ms and R >= 1.5); before it, ``p50_ms_vge: X``: the V+G+E plan as deployed by
+``mitas export onnx`` in ONNX Runtime (skip with ``--no-onnx``; ``--deployed-only`` times that
+alone), with its max |difference| from the float32 reference over 16 recorded windows.
 """
 
 from __future__ import annotations
@@ -188,6 +190,71 @@ def bench(
     return rows
 
 
+def deployed(runs: int, warmup: int, steps: int, threads: int) -> dict[str, object]:
+    """MiTaS V+G+E as deployed by ``mitas export onnx`` (one float32 graph in ONNX Runtime,
+    ``threads`` intra-op threads) against the torch fast path, calls interleaved. Accuracy:
+    max |chunk difference| against the torch float32 reference path (normalised units) over 16
+    windows of 2 recorded sim episodes, with the same start noise."""
+    import tempfile
+
+    import numpy as np
+
+    from mitas_data.data.dataset import WindowDataset
+    from mitas_data.evaluation.onnx_policy import OnnxPolicy
+    from mitas_data.export.onnx import export_policy
+    from mitas_data.sim import record_sim
+
+    policy = _policy("mitas", "V+G+E", False, torch.device("cpu"))
+    lo, hi = -np.ones(4, np.float32), np.ones(4, np.float32)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        record_sim(root / "eps", task="key_insertion", episodes=2, seed=0)
+        ds = WindowDataset(root / "eps", sensors="V+G+E", cache_dir=root / "cache")
+        rows = [round(i * (len(ds) - 1) / 15) for i in range(16)]
+        batch = ds.batch(rows)
+        obs = {s: np.asarray(batch[s], np.float32) for s in policy.config.sensors}
+        path = root / "policy.onnx"
+        meta = {"mitas.window": json.dumps(ds.config.to_dict())}
+        export_policy(policy, path, flow_steps=steps, action_min=lo, action_max=hi, meta=meta)
+        graph = OnnxPolicy(path, threads=threads)
+        x0 = graph.noise(0)
+        diffs = []
+        for i in range(len(rows)):
+            one = {k: v[i : i + 1] for k, v in obs.items()}
+            with torch.no_grad():
+                ref = policy.sample(
+                    {k: torch.from_numpy(v) for k, v in one.items()},
+                    steps=steps,
+                    noise=torch.from_numpy(x0),
+                    cached=False,
+                ).numpy()
+            diffs.append(float(np.abs(graph.chunk(one, x0) - ref).max()))
+        one = {k: v[:1] for k, v in obs.items()}
+        t_obs = {k: torch.from_numpy(v) for k, v in one.items()}
+        t_x0 = torch.from_numpy(x0)
+        with torch.no_grad():
+            (fast, _), (ort, ort_cpu) = _times(
+                [
+                    lambda: policy.sample(t_obs, steps=steps, noise=t_x0),
+                    lambda: graph.run(one, x0),
+                ],
+                runs,
+                warmup,
+                lambda: None,
+            )
+    return {
+        "torch_fast_p50_ms": round(_pct(fast, 0.5), 2),
+        "torch_fast_p95_ms": round(_pct(fast, 0.95), 2),
+        "onnx_p50_ms": round(_pct(ort, 0.5), 2),
+        "onnx_p95_ms": round(_pct(ort, 0.95), 2),
+        "onnx_cpu_p50_ms": round(_pct(ort_cpu, 0.5), 2),
+        "onnx_vs_torch_fast": round(_pct(fast, 0.5) / _pct(ort, 0.5), 3),
+        "onnx_max_abs_diff": max(diffs),
+        "windows": len(rows),
+        "p50_ms_vge": round(_pct(ort, 0.5), 2),
+    }
+
+
 def _print_row(r: dict[str, object]) -> None:
     print(
         f"{r['device']:<4} {r['model']:<9} {r['sensors']:<6} "
@@ -207,10 +274,31 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--only", default=None, help="MiTaS V+G+E and this variant, e.g. 'vit V'")
     ap.add_argument("--json", action="store_true", help="print a JSON object instead of a table")
+    ap.add_argument(
+        "--deployed-only",
+        action="store_true",
+        help="only the deployed (ONNX Runtime) V+G+E rows and the matmul rate",
+    )
+    ap.add_argument(
+        "--no-onnx",
+        dest="onnx",
+        action="store_false",
+        help="skip the deployed (ONNX Runtime) V+G+E rows",
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     load0 = os.getloadavg()[0]
     gflops0 = sgemm_gflops()
+    if args.deployed_only:
+        onnx = deployed(args.runs, args.warmup, args.steps, args.threads)
+        print(
+            f"threads {args.threads} of {os.cpu_count()} CPUs; load average {load0:.2f} before, "
+            f"{os.getloadavg()[0]:.2f} after; sgemm {gflops0:.0f} GFLOPS before, "
+            f"{sgemm_gflops():.0f} after"
+        )
+        print(json.dumps(onnx, indent=1))
+        print(f"p50_ms_vge: {onnx['p50_ms_vge']}")
+        return 0
     devices = [torch.device("cpu")]
     if torch.cuda.is_available():
         devices.append(torch.device("cuda"))
@@ -231,6 +319,7 @@ def main() -> int:
             dev, args.runs, args.warmup, args.steps, args.only, None if args.json else _print_row
         )
     parts = split(torch.device("cpu"), args.runs, args.warmup, args.steps)
+    onnx = deployed(args.runs, args.warmup, args.steps, args.threads) if args.onnx else None
     load1 = os.getloadavg()[0]
     gflops1 = sgemm_gflops()
     target = next(
@@ -253,6 +342,8 @@ def main() -> int:
                     "rows": rows,
                     "mitas_vge_cpu_split_p50_ms": parts,
                     "speedup_vs_naive": target["speedup"],
+                    "deployed_vge": onnx,
+                    "p50_ms_vge": onnx["p50_ms_vge"] if onnx else None,
                 },
                 indent=1,
             )
@@ -262,8 +353,18 @@ def main() -> int:
         "mitas V+G+E fast path, parts timed back to back (p50 ms): "
         + ", ".join(f"{k} {v:.1f}" for k, v in parts.items())
     )
+    if onnx is not None:
+        print(
+            "mitas V+G+E deployed (mitas export onnx, ONNX Runtime), p50 / p95 ms: "
+            f"{onnx['onnx_p50_ms']:.1f} / {onnx['onnx_p95_ms']:.1f} against the torch fast path "
+            f"{onnx['torch_fast_p50_ms']:.1f} / {onnx['torch_fast_p95_ms']:.1f} "
+            f"(x{onnx['onnx_vs_torch_fast']:.2f}); max |diff| {onnx['onnx_max_abs_diff']:.1e} "
+            f"over {onnx['windows']} recorded windows"
+        )
     print(f"load average after: {load1:.2f}; sgemm {gflops1:.0f} GFLOPS")
     print(f"mitas_vge_cpu_p50_ms: {target['p50_ms']}")
+    if onnx is not None:
+        print(f"p50_ms_vge: {onnx['p50_ms_vge']}")
     print(f"max_abs_diff: {max(float(r['max_abs_diff']) for r in rows):.2e}")  # type: ignore[arg-type]
     print(f"speedup_vs_naive: {target['speedup']}")
     return 0

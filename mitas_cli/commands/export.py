@@ -105,14 +105,6 @@ def onnx(
     flow_steps: Annotated[
         int, typer.Option(min=1, metavar="K", help="Euler steps unrolled in the graph.")
     ] = 10,
-    int8: Annotated[
-        bool,
-        typer.Option(
-            "--int8",
-            help="int8 weights for every matrix product (activations quantised per call); "
-            "faster on CPU, approximate: see docs/deploy.md.",
-        ),
-    ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing file.")] = False,
 ) -> None:
     """Export the deployed policy as one ONNX graph (encoder, K Euler steps, de-normalisation;
@@ -122,10 +114,10 @@ def onnx(
 
     with progress_bar() as progress:
         progress.add_task("export onnx", total=None)
-        result = export_onnx(run, out, flow_steps=flow_steps, int8=int8, overwrite=overwrite)
+        result = export_onnx(run, out, flow_steps=flow_steps, overwrite=overwrite)
     console.print(
         f"[green]ok[/] {result.path}: {sensors_label(result.sensors)}, K = {result.flow_steps}, "
-        f"{'int8, ' if result.int8 else ''}{result.bytes / 1e6:.1f} MB, "
+        f"{result.bytes / 1e6:.1f} MB, "
         f"max |ONNX - torch| {result.max_abs_diff:.1e} "
         "(normalised actions)",
         highlight=False,

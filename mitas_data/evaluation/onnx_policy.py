@@ -5,7 +5,7 @@
     actions = policy.plan(obs, seed=0)   # (H, 4) [m, m, m, rad] for one observation
 
 ``obs`` maps each of ``policy.sensors`` to one float32 observation of
-:data:`mitas_data.sensors.INPUT_SHAPES` (with or without a leading batch axis), as
+:data:`mitas_data.sensors.INPUT_SHAPES` (with or without a leading batch axis of 1), as
 :class:`mitas_data.data.live.ObservationBuffer` builds it. The graph's layout is documented in
 :mod:`mitas_data.export.onnx`.
 """
@@ -82,7 +82,6 @@ class OnnxPolicy:
                 stream=unknown[0],
             )
         feeds: dict[str, Any] = {}
-        batch: int | None = None
         for s in self.sensors:
             x = obs.get(s)
             if x is None:
@@ -96,14 +95,16 @@ class OnnxPolicy:
                     f"({', '.join(map(str, ('B', *INPUT_SHAPES[s])))})",
                     stream=s,
                 )
-            if batch is not None and a.shape[0] != batch:
-                raise DataError(f"batch size {a.shape[0]} != {batch} of the other inputs", stream=s)
-            batch = a.shape[0]
+            if a.shape[0] != 1:
+                raise DataError(
+                    f"{s} holds {a.shape[0]} observations; {self.path.name} takes one per call",
+                    stream=s,
+                )
             feeds[s] = np.ascontiguousarray(a)
         n = np.asarray(noise, np.float32)
-        if n.shape != (batch, self.horizon, self.action_dim):
+        if n.shape != (1, self.horizon, self.action_dim):
             raise DataError(
-                f"noise has shape {n.shape}, expected ({batch}, {self.horizon}, {self.action_dim})",
+                f"noise has shape {n.shape}, expected (1, {self.horizon}, {self.action_dim})",
                 stream="noise",
             )
         feeds["noise"] = np.ascontiguousarray(n)
@@ -112,18 +113,18 @@ class OnnxPolicy:
     def run(
         self, obs: Mapping[str, Any], noise: NDArray[np.float32]
     ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        """(normalised chunk, physical actions), each (B, H, d_a), from ``noise`` (B, H, d_a)."""
+        """(normalised chunk, physical actions), each (1, H, d_a), from ``noise`` (1, H, d_a)."""
         chunk, actions = self.session.run(["chunk", "actions"], self._feeds(obs, noise))
         return np.asarray(chunk), np.asarray(actions)
 
     def chunk(self, obs: Mapping[str, Any], noise: NDArray[np.float32]) -> NDArray[np.float32]:
-        """The normalised chunk (B, H, d_a), as ``MitasPolicy.sample`` returns it."""
+        """The normalised chunk (1, H, d_a), as ``MitasPolicy.sample`` returns it."""
         return self.run(obs, noise)[0]
 
-    def noise(self, seed: int, index: int = 0, batch: int = 1) -> NDArray[np.float32]:
-        """Start noise x0 (batch, H, d_a) ~ N(0, I), a pure function of (seed, index)."""
+    def noise(self, seed: int, index: int = 0) -> NDArray[np.float32]:
+        """Start noise x0 (1, H, d_a) ~ N(0, I), a pure function of (seed, index)."""
         rng = np.random.default_rng([seed, index])
-        return rng.standard_normal((batch, self.horizon, self.action_dim)).astype(np.float32)
+        return rng.standard_normal((1, self.horizon, self.action_dim)).astype(np.float32)
 
     def plan(
         self,

@@ -2,25 +2,33 @@
 
 The graph (format :data:`ONNX_FORMAT`, stored in the model's metadata) computes one plan::
 
-    inputs   <sensor> float32 (B, *INPUT_SHAPES[sensor]) for each deployed sensor, in the
+    inputs   <sensor> float32 (1, *INPUT_SHAPES[sensor]) for each deployed sensor, in the
              model's units (wrist/gelsight frames in [0, 1], the Evetac stack in [-0.5, 0.5]:
              what mitas_data.data.live.ObservationBuffer.observation returns)
-             noise    float32 (B, H, d_a): the flow's start x0 ~ N(0, I)
-    outputs  chunk    float32 (B, H, d_a): the normalised chunk (what MitasPolicy.sample returns)
-             actions  float32 (B, H, d_a): the chunk in physical units [m, m, m, rad]
+             noise    float32 (1, H, d_a): the flow's start x0 ~ N(0, I)
+    outputs  chunk    float32 (1, H, d_a): the normalised chunk (what MitasPolicy.sample returns)
+             actions  float32 (1, H, d_a): the chunk in physical units [m, m, m, rad]
                       (min-max de-normalisation with the run's action statistics)
 
+One observation per call (batch 1, as on the robot): with every shape fixed, ONNX Runtime folds
+the shape arithmetic away (measured: 1.34x faster than the same graph with a dynamic batch axis).
 The K Euler steps (x <- x + v(x, k/K) / K) are unrolled, so K is fixed at export time; stem
 centring and the mean prior are part of the graph. Observation preprocessing (decoding,
 resizing, event stacking over 16 frames) stays outside: it is the data layer's job on the robot
 PC as in training. Metadata keys: ``mitas.format``, ``mitas.sensors``, ``mitas.flow_steps``,
 ``mitas.horizon``, ``mitas.action_dim``, ``mitas.window`` (WindowConfig JSON),
-``mitas.action_stats`` (min/max JSON), ``mitas.model`` (label), ``mitas.weights`` (``float32``
-or ``int8``), ``mitas.source`` (the checkpoint's name and SHA-256 of its weights),
-``mitas.trained_tasks``.
+``mitas.action_stats`` (min/max JSON), ``mitas.model`` (label), ``mitas.source`` (the
+checkpoint's name and SHA-256 of its weights), ``mitas.trained_tasks``.
 
-Exported through the reference path of the head (``DiTHead.forward``), which equals the cached
-path within float rounding; :mod:`mitas_data.evaluation.onnx_policy` runs it without torch.
+Float32 throughout. int8 weights were measured and left out: ONNX Runtime's weight-only int8
+MatMul (MatMulNBits, 32 weights per scale) ran the paper's V+G+E plan 1.33x *slower* than
+float32 on this AVX2 CPU (max |chunk difference| 1.1e-3), and int8 activations as well
+(``quantize_dynamic``) moved the chunk by 6.5e-2, beyond the 1e-2 allowed (docs/deploy.md).
+
+The head runs as ``DiTHead.integrate``: the keys/values of the conditioning tokens computed once
+per plan, the time modulations folded into constants by ONNX Runtime (they depend on the fixed
+Euler times only); it equals the reference path within float rounding.
+:mod:`mitas_data.evaluation.onnx_policy` runs the graph without torch.
 """
 
 from __future__ import annotations
@@ -67,9 +75,7 @@ class UnrolledPlan(nn.Module):
         *obs_list, x = inputs  # one tensor per deployed sensor, then the noise (B, H, d_a)
         obs = dict(zip(self.sensors, obs_list, strict=True))
         cond = self.policy.encoder(obs, self.sensors)  # (B, N, D)
-        for k in range(self.steps):
-            t = self.times[k].expand(x.shape[0])
-            x = x + self.policy.head(x, t, cond) / self.steps
+        x = self.policy.head.integrate(x, cond, self.times)  # K Euler steps, (B, H, d_a)
         if self.policy.prior is not None:
             x = x + self.policy.prior(cond)
         actions = (x + 1.0) * 0.5 * self.span + self.lo
@@ -85,7 +91,6 @@ class OnnxExport:
     flow_steps: int
     bytes: int
     max_abs_diff: float  # against MitasPolicy.sample on one random observation (normalised)
-    int8: bool = False  # int8 matrix-product weights
 
 
 def _weights_digest(loaded: LoadedRun) -> str:
@@ -101,13 +106,10 @@ def export_onnx(
     out: str | Path,
     *,
     flow_steps: int = 10,
-    int8: bool = False,
     overwrite: bool = False,
 ) -> OnnxExport:
     """Write ``run``'s deployed policy to ``out`` (.onnx) and check it with ONNX Runtime.
 
-    ``int8``: the weights of every matrix product in int8 (per output channel), activations
-    quantised per call (``onnxruntime.quantization.quantize_dynamic``); convolutions stay float.
     Nothing is left at ``out`` unless the whole export and its check succeeded: the graph is
     written to a temporary name beside it and renamed at the end.
     """
@@ -138,17 +140,13 @@ def export_onnx(
             action_min=np.asarray(stats.min, np.float32),
             action_max=np.asarray(stats.max, np.float32),
             meta=meta,
-            int8=int8,
         )
-        # float32: rounding only; int8: the check catches a broken graph, not the precision
-        # (measured over recorded windows by bench/inference.py)
-        limit = 0.1 if int8 else 1e-3
-        if not diff < limit:
+        if not diff < 1e-3:  # float32 throughout: rounding only
             raise ExportError(f"the exported graph differs from the policy by {diff:.2e}", path=out)
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
-    return OnnxExport(out, loaded.sensors, flow_steps, out.stat().st_size, diff, int8)
+    return OnnxExport(out, loaded.sensors, flow_steps, out.stat().st_size, diff)
 
 
 def export_policy(
@@ -159,7 +157,6 @@ def export_policy(
     action_min: NDArray[np.float32],
     action_max: NDArray[np.float32],
     meta: dict[str, str],
-    int8: bool = False,
 ) -> float:
     """Write ``policy`` (deployed form, eval mode) as the graph above to ``path`` with the
     metadata ``meta`` added to the standard keys; return max |ONNX - torch| of the normalised
@@ -179,11 +176,11 @@ def export_policy(
     noise = torch.randn(1, cfg.horizon, cfg.action_dim, generator=g)
     names = [*plan.sensors, "noise"]
     with torch.no_grad(), warnings.catch_warnings():
-        # the shape checks of the encoder are Python branches: traced as constants, and the
-        # runtime (OnnxPolicy) checks the shapes itself
+        # the shape checks of the encoder are Python branches: traced as constants (the shapes
+        # are fixed), and the runtime (OnnxPolicy) checks the shapes itself
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         # torch 2.9+ calls this TorchScript-based exporter legacy (the torch.export one is
-        # the default); it handles the unrolled loop and dynamic batch as needed here
+        # the default); it traces the unrolled loop as needed here
         warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(
             plan,
@@ -191,15 +188,12 @@ def export_policy(
             str(path),
             input_names=names,
             output_names=["chunk", "actions"],
-            dynamic_axes={n: {0: "batch"} for n in [*names, "chunk", "actions"]},
             opset_version=OPSET,
             dynamo=False,
         )
         want = policy.sample(
             dict(zip(plan.sensors, example, strict=True)), steps=flow_steps, noise=noise
         )
-    if int8:
-        _quantize(path)
     _write_metadata(
         path,
         {
@@ -212,7 +206,6 @@ def export_policy(
                 {"min": action_min.tolist(), "max": action_max.tolist()}
             ),
             "mitas.model": cfg.label(),
-            "mitas.weights": "int8" if int8 else "float32",
             **meta,
         },
     )
@@ -222,24 +215,6 @@ def export_policy(
         {s: x.numpy() for s, x in zip(plan.sensors, example, strict=True)}, noise.numpy()
     )
     return float(np.abs(got - want.numpy()).max())
-
-
-def _quantize(path: Path) -> None:
-    """int8 weights for the MatMul/Gemm nodes of ``path``, in place."""
-    from onnxruntime.quantization import QuantType, quantize_dynamic
-
-    q = path.with_name(path.name + ".int8")
-    try:
-        quantize_dynamic(
-            str(path),
-            str(q),
-            op_types_to_quantize=["MatMul", "Gemm"],
-            per_channel=True,
-            weight_type=QuantType.QInt8,
-        )
-        os.replace(q, path)
-    finally:
-        q.unlink(missing_ok=True)
 
 
 def _write_metadata(path: Path, meta: dict[str, str]) -> None:

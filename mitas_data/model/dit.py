@@ -207,6 +207,24 @@ class DiTHead(nn.Module):
             h = block(h, block.adaLN_modulation(tau), block.context(c), capture)
         return self.final(h, self.final.adaLN_modulation(tau))
 
+    def integrate(self, x: Tensor, cond: Tensor, times: Tensor) -> Tensor:
+        """The Euler steps x <- x + v(x, t_k) / K over ``times`` (K,) from x (B, H, d_a), with
+        the step-invariant work hoisted out of the loop (the keys/values of ``cond``; the time
+        modulations depend on constants only). Plain tensor ops, so a traced graph (ONNX) gets
+        the same structure as ``prepare`` + ``forward_cached``; equals ``forward`` step by step
+        within float rounding."""
+        steps = int(times.shape[0])
+        blocks = self._blocks()
+        c = self.cond_norm(cond)
+        kvs = [b.context(c) for b in blocks]  # each (B, heads, N, D/heads) x 2
+        for k in range(steps):
+            tau = self.time(times[k : k + 1])  # (1, d_t), broadcast over the batch
+            h = self.x_embed(x) + self.pos  # (B, H, D)
+            for block, kv in zip(blocks, kvs, strict=True):
+                h = block(h, block.adaLN_modulation(tau), kv)
+            x = x + self.final(h, self.final.adaLN_modulation(tau)) / steps
+        return x
+
     def inference_weights(self) -> InferenceWeights:
         """The weights laid out for inference (:class:`InferenceWeights`; no gradient flows
         through them). Kept between calls and rebuilt whenever a parameter changes (an optimizer

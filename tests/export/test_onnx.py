@@ -64,21 +64,28 @@ def test_exported_graph_equals_the_policy_on_recorded_windows(
     assert policy.window == loaded.window
     ds = WindowDataset(find_episodes([eps]), sensors=loaded.sensors, config=loaded.window,
                        stats=loaded.stats)  # fmt: skip
-    rows = list(range(0, len(ds), max(1, len(ds) // 12)))[:12]
+    rows = list(range(0, len(ds), max(1, len(ds) // 8)))[:8]
     batch = ds.batch(rows)
     obs = {s: np.asarray(batch[s], np.float32) for s in loaded.sensors}
-    noise = policy.noise(7, 0, batch=len(rows))
-    got, actions = policy.run(obs, noise)
-    with torch.no_grad():
-        want = loaded.policy.sample(
-            {s: torch.from_numpy(v) for s, v in obs.items()}, steps=4, noise=torch.from_numpy(noise)
-        ).numpy()
-    assert np.abs(got - want).max() < 1e-4
+    noise = policy.noise(7, 0)
+    got = []
+    for i in range(len(rows)):
+        chunk, actions = policy.run({s: v[i : i + 1] for s, v in obs.items()}, noise)
+        with torch.no_grad():
+            want = loaded.policy.sample(
+                {s: torch.from_numpy(v[i : i + 1]) for s, v in obs.items()},
+                steps=4,
+                noise=torch.from_numpy(noise),
+            ).numpy()
+        assert np.abs(chunk - want).max() < 1e-4
+        lo, hi = policy.action_min, policy.action_max
+        np.testing.assert_allclose(
+            actions, (chunk + 1) * 0.5 * (hi - lo) + lo, rtol=1e-5, atol=1e-7
+        )
+        got.append(chunk)
     # not trivially equal: the chunk depends on the observation and the head moved the noise
-    assert np.abs(got - got[::-1]).max() > 1e-3 and np.abs(got - noise).max() > 1e-2
-    lo, hi = policy.action_min, policy.action_max
-    np.testing.assert_allclose(actions, (got + 1) * 0.5 * (hi - lo) + lo, rtol=1e-5, atol=1e-7)
-    one = policy.plan({s: v[0] for s, v in obs.items()}, seed=7, index=0)
+    assert np.abs(got[0] - got[-1]).max() > 1e-3 and np.abs(got[0] - noise).max() > 1e-2
+    one = policy.plan({s: v[-1] for s, v in obs.items()}, seed=7, index=0)
     np.testing.assert_allclose(one, actions[0], rtol=1e-5, atol=1e-7)
 
 
@@ -115,6 +122,8 @@ def test_observations_of_another_sensor_set_or_shape_are_refused(
         policy.plan({**good, "depth": np.zeros((1,), np.float32)})
     with pytest.raises(DataError, match="noise"):
         policy.run({k: v[None] for k, v in good.items()}, np.zeros((1, 8, 4), np.float32))
+    with pytest.raises(DataError, match="one per call"):
+        policy.run({k: np.stack([v, v]) for k, v in good.items()}, policy.noise(0))
 
 
 def test_sim_rollout_of_the_exported_policy_is_a_valid_episode(

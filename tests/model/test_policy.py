@@ -320,3 +320,18 @@ def test_cotrained_mean_prior_policy_without_evetac_equals_deployed() -> None:
         full = policy.sample(batch, steps=2, noise=noise, sensors=("wrist", "gelsight"))
         deployed = policy.deployed().eval().sample(batch, steps=2, noise=noise)
     torch.testing.assert_close(full, deployed, atol=1e-6, rtol=0)
+
+
+def test_head_integrate_equals_the_reference_euler_loop() -> None:
+    from mitas_data.model.flow import euler_integrate, euler_times
+
+    policy = build_model(preset("tiny", sensors="V+G")).eval()
+    perturb_zero_init(policy, seed=3)
+    batch = make_batch(2)
+    x0 = torch.randn(2, 16, 4, generator=torch.Generator().manual_seed(4))
+    with torch.no_grad():
+        cond = policy.encode(batch)
+        want = euler_integrate(lambda x, t, k: policy.head(x, t, cond), x0, 5)
+        got = policy.head.integrate(x0, cond, euler_times(5))
+    assert (want - x0).abs().max() > 1e-2  # the perturbed head moves the noise
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
