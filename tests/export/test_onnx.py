@@ -89,7 +89,10 @@ def test_exported_graph_equals_the_policy_on_recorded_windows(
     np.testing.assert_allclose(one, actions[0], rtol=1e-5, atol=1e-7)
 
 
-def test_exported_policy_runs_without_torch(trained: tuple[Path, Path, Path]) -> None:
+def test_exported_policy_runs_without_torch(
+    trained: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    """The policy class and the whole `mitas eval policy.onnx --sim` path, torch unimportable."""
     _, _, onnx_path = trained
     code = f"""
 import sys
@@ -100,9 +103,15 @@ from mitas_data.sensors import INPUT_SHAPES
 p = OnnxPolicy({str(onnx_path)!r}, threads=1)
 obs = {{s: np.zeros(INPUT_SHAPES[s], np.float32) for s in p.sensors}}
 print(p.plan(obs, seed=0).shape)
+from mitas_cli.main import main
+code = main(["eval", {str(onnx_path)!r}, "--sim", "--episodes", "1", "--flow-steps", "4",
+             "--threads", "1", "-o", {str(tmp_path / "sim")!r}])
+sys.exit(code)
 """
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "(16, 4)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0] == "(16, 4)"
+    assert json.loads((tmp_path / "sim" / "eval_sim.json").read_text())["episodes"] == 1
 
 
 def test_observations_of_another_sensor_set_or_shape_are_refused(
