@@ -200,8 +200,8 @@ def deployed(runs: int, warmup: int, steps: int, threads: int) -> dict[str, obje
     import numpy as np
 
     from mitas_data.data.dataset import WindowDataset
+    from mitas_data.evaluation.onnx_export import export_policy
     from mitas_data.evaluation.onnx_policy import OnnxPolicy
-    from mitas_data.export.onnx import export_policy
     from mitas_data.sim import record_sim
 
     policy = _policy("mitas", "V+G+E", False, torch.device("cpu"))

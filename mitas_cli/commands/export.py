@@ -108,9 +108,9 @@ def onnx(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing file.")] = False,
 ) -> None:
     """Export the deployed policy as one ONNX graph (encoder, K Euler steps, de-normalisation;
-    inputs in the model's units, see mitas_data/export/onnx.py), checked against PyTorch with
-    ONNX Runtime; run it with `mitas eval policy.onnx --sim` or `--rig FILE.toml`."""
-    from mitas_data.export.onnx import export_onnx
+    inputs in the model's units, see docs/deploy.md), checked against PyTorch with ONNX Runtime;
+    run it with `mitas eval policy.onnx --sim` or `--rig FILE.toml`."""
+    from mitas_data.evaluation.onnx_export import export_onnx
 
     with progress_bar() as progress:
         progress.add_task("export onnx", total=None)

@@ -7,7 +7,7 @@
 ``obs`` maps each of ``policy.sensors`` to one float32 observation of
 :data:`mitas_data.sensors.INPUT_SHAPES` (with or without a leading batch axis of 1), as
 :class:`mitas_data.data.live.ObservationBuffer` builds it. The graph's layout is documented in
-:mod:`mitas_data.export.onnx`.
+:mod:`mitas_data.evaluation.onnx_export`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from mitas_data.data.windows import WindowConfig
 from mitas_data.errors import ConfigError, DataError, ExportError
 from mitas_data.sensors import INPUT_SHAPES
 
-#: the graph format this mitas reads (mitas_data.export.onnx.ONNX_FORMAT, without torch)
+#: the graph format this mitas reads (mitas_data.evaluation.onnx_export.ONNX_FORMAT, without torch)
 ONNX_FORMAT = 1
 
 

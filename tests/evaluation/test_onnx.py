@@ -20,14 +20,12 @@ from mitas_data.errors import (
     OutputExistsError,
     UsageError,
 )
+from mitas_data.evaluation.onnx_export import export_onnx
 from mitas_data.evaluation.onnx_policy import OnnxPolicy
 from mitas_data.evaluation.runs import load_run
-from mitas_data.export.onnx import export_onnx
 from mitas_data.sim import record_sim
 from mitas_data.training.config import TrainConfig
 from mitas_data.training.loop import train
-
-pytest.importorskip("onnxruntime")
 
 
 @pytest.fixture(scope="module")
