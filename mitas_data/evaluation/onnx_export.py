@@ -77,7 +77,7 @@ class UnrolledPlan(nn.Module):
         cond = self.policy.encoder(obs, self.sensors)  # (B, N, D)
         x = self.policy.head.integrate(x, cond, self.times)  # K Euler steps, (B, H, d_a)
         if self.policy.prior is not None:
-            x = x + self.policy.prior(cond)
+            x = x + self.policy.prior(cond, self.sensors)
         actions = (x + 1.0) * 0.5 * self.span + self.lo
         return x, actions
 

@@ -96,7 +96,9 @@ class MitasPolicy(nn.Module):
         )
         # conditional mean prior (config.mean_prior): chunk = prior(C) + flow-matched residual
         self.prior = (
-            MeanPrior(config.dim, config.horizon, config.action_dim) if config.mean_prior else None
+            MeanPrior(config.model_sensors, config.dim, config.horizon, config.action_dim)
+            if config.mean_prior
+            else None
         )
 
     # --- bookkeeping -----------------------------------------------------------------------
@@ -195,12 +197,12 @@ class MitasPolicy(nn.Module):
                 obs = {k: v[idx] for k, v in batch.items() if k in group_sensors}
                 cond = self.encode(obs, group_sensors)
                 if self.prior is not None:
-                    mu[idx] = self.prior(cond)
+                    mu[idx] = self.prior(cond, group_sensors)
                 pred[idx] = self.head(self._residual(xt[idx], t[idx], mu[idx]), t[idx], cond)
         else:
             sensors = cfg.sensors if sensors is None else sensors
             cond = self.encode(batch, sensors)
-            mu = self.prior(cond) if self.prior is not None else torch.zeros_like(x1)
+            mu = self.prior(cond, sensors) if self.prior is not None else torch.zeros_like(x1)
             pred = self.head(self._residual(xt, t, mu), t, cond)
         mask = batch.get("action_mask")
         if self.prior is None:
@@ -289,7 +291,7 @@ class MitasPolicy(nn.Module):
 
         actions = euler_integrate(velocity, x0, steps)
         if self.prior is not None:
-            actions = actions + self.prior(cond)
+            actions = actions + self.prior(cond, sensors)
         if capture_at is None:
             return actions, None
         weights = torch.stack([torch.stack(layers) for layers in captured])

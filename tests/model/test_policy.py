@@ -266,7 +266,7 @@ def test_mean_prior_chunk_is_the_prior_plus_the_integrated_residual() -> None:
     batch = make_batch(3)
     noise = torch.randn(3, 16, 4, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
-        mu = policy.prior(policy.encode(batch))  # type: ignore[misc]
+        mu = policy.prior(policy.encode(batch), policy.config.sensors)  # type: ignore[misc]
         for cached in (True, False):
             chunk = policy.sample(batch, steps=3, noise=noise, cached=cached)
             torch.testing.assert_close(chunk, noise + mu, atol=1e-6, rtol=0)
@@ -284,7 +284,7 @@ def test_mean_prior_loss_is_residual_flow_plus_weighted_prior_mse() -> None:
     x1, mask = batch["action"], batch.get("action_mask")
     with torch.no_grad():
         cond = policy.encode(batch)
-        mu = policy.prior(cond)  # type: ignore[misc]
+        mu = policy.prior(cond, policy.config.sensors)  # type: ignore[misc]
         xt, u = flow_pair(x1 - mu, x0, t)
         want = masked_mse(policy.head(xt, t, cond), u, mask) + masked_mse(mu, x1, mask)
         got = policy.loss(batch, noise=x0, t=t)
@@ -305,7 +305,7 @@ def test_mean_prior_learns_the_chunk_of_each_observation() -> None:
         opt.step()
     policy.eval()
     with torch.no_grad():
-        mu = policy.prior(policy.encode(batch))  # type: ignore[misc]
+        mu = policy.prior(policy.encode(batch), policy.config.sensors)  # type: ignore[misc]
     real = batch["action_mask"]  # padded steps carry no target
     err = (mu - batch["action"]).abs()[real]
     assert err.mean() < 0.1 and err.max() < 0.3, mu.mean((1, 2))
@@ -335,3 +335,26 @@ def test_head_integrate_equals_the_reference_euler_loop() -> None:
         got = policy.head.integrate(x0, cond, euler_times(5))
     assert (want - x0).abs().max() > 1e-2  # the perturbed head moves the noise
     torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+
+
+def test_mean_prior_reads_where_on_the_grid_not_only_the_mean() -> None:
+    from mitas_data.model.prior import MeanPrior
+
+    torch.manual_seed(0)
+    prior = MeanPrior(("wrist", "gelsight"), 8, 16, 4)
+    n_w, n_g = 256, 192
+    cond = torch.randn(1, n_w + n_g + 4, 8)
+    moved = cond.clone()  # the GelSight grid's rows swapped top/bottom: same token mean
+    grid = moved[:, n_w : n_w + n_g].reshape(1, 12, 16, 8)
+    moved[:, n_w : n_w + n_g] = grid.flip(1).reshape(1, n_g, 8)
+    extra = cond.clone()
+    extra[:, -4:] = 0.0  # the extra tokens are not read
+    with torch.no_grad():
+        base = prior(cond, ("wrist", "gelsight"))
+        assert (prior(moved, ("wrist", "gelsight")) - base).abs().max() > 1e-3
+        torch.testing.assert_close(prior(extra, ("wrist", "gelsight")), base)
+        # a sensor left out adds nothing: as if its tokens were all zero
+        silent = cond.clone()
+        silent[:, n_w : n_w + n_g] = 0.0
+        wrist_only = prior(cond[:, :n_w], ("wrist",))
+        torch.testing.assert_close(wrist_only, prior(silent, ("wrist", "gelsight")))
