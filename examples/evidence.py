@@ -189,7 +189,17 @@ def _describe(m: Any) -> str:
         else "no fusion layers (fusion_depth 0: the DiT head cross-attends to every sensor's "
         "stem tokens directly)"
     )
-    return f"MiTaS, tiny preset: width {m.dim}, {m.heads} heads, DiT depth {m.depth}, " + fusion
+    prior = (
+        "; mean prior (the chunk = a linear readout of each sensor's pooled token grid + a "
+        "flow-matched residual, mitas_data/model/prior.py)"
+        if m.mean_prior
+        else ""
+    )
+    return (
+        f"MiTaS, tiny preset: width {m.dim}, {m.heads} heads, DiT depth {m.depth}, "
+        + fusion
+        + prior
+    )
 
 
 def _trained(run: Path, cfg: Any) -> bool:
@@ -377,6 +387,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--task", default="key_insertion")
     ap.add_argument("--out", type=Path, default=Path("docs/evidence"))
     ap.add_argument("--work", type=Path, default=Path("runs/evidence"))
+    ap.add_argument(
+        "--name",
+        default=None,
+        help="results folder under --out (default: TASK, TASK-dart or TASK-kicks, as the work "
+        "folder under --work)",
+    )
     ap.add_argument("--config", type=Path, default=Path("examples/train_evidence.toml"))
     ap.add_argument("--train-episodes", type=int, default=600)
     ap.add_argument("--heldout", type=int, default=50)
@@ -428,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"unknown variant(s) {unknown}; choose from {list(VARIANTS)}")
     recipe = tomllib.loads(args.config.read_text())
     name = f"{args.task}-kicks" if kicks else f"{args.task}-dart" if dart else args.task
-    out, work = args.out / name, args.work / name
+    out, work = args.out / (args.name or name), args.work / name
     out.mkdir(parents=True, exist_ok=True)
     previous: dict[str, Any] = {}
     if args.reuse and (out / "results.json").exists():
