@@ -1,0 +1,33 @@
+"""The committed evidence checkpoints (docs/evidence/<task>/<variant>/) load as the README says,
+hold the sensor set their folder names, and their committed rollout summaries add up."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mitas_data.evaluation.runs import load_run
+from mitas_data.sensors import parse_sensors
+
+EVIDENCE = Path(__file__).resolve().parents[2] / "docs" / "evidence"
+RUNS = sorted(p.parent for p in EVIDENCE.glob("*/*/config.json"))
+
+
+def test_there_are_committed_runs() -> None:
+    assert any(r.parent.name == "key_insertion-prior" for r in RUNS), RUNS
+
+
+@pytest.mark.parametrize("run", RUNS, ids=lambda r: f"{r.parent.name}/{r.name}")
+def test_committed_run_loads_with_the_sensors_it_is_named_after(run: Path) -> None:
+    loaded = load_run(run)
+    variant = run.name.split("-step")[0]
+    assert loaded.sensors == parse_sensors(variant)
+    summary = run / "eval_sim.json"
+    if summary.exists():
+        js = json.loads(summary.read_text())
+        rollouts = js["rollouts"]
+        assert len(rollouts) == js["episodes"]
+        assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
+        assert all(not str(r.get("path", "")).startswith("/") for r in rollouts)  # no local paths
