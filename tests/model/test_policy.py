@@ -358,3 +358,13 @@ def test_mean_prior_reads_where_on_the_grid_not_only_the_mean() -> None:
         silent[:, n_w : n_w + n_g] = 0.0
         wrist_only = prior(cond[:, :n_w], ("wrist",))
         torch.testing.assert_close(wrist_only, prior(silent, ("wrist", "gelsight")))
+
+
+def test_cotrained_mean_prior_trains_the_evetac_readout_and_the_others() -> None:
+    policy = _prior_policy(cotrain=True)
+    loss = policy.loss(make_batch(4), generator=torch.Generator().manual_seed(0))
+    loss.backward()
+    assert policy.prior is not None
+    for sensor in ("wrist", "gelsight", "evetac"):
+        grad = policy.prior.readouts[sensor].weight.grad
+        assert grad is not None and grad.abs().sum() > 0, sensor
