@@ -54,11 +54,9 @@ def evaluate(
 ) -> None:
     """Evaluate a trained policy: action MSE per dimension (--data), success rate (--sim), or
     closed-loop rollouts on a rig, each recorded as an episode (--rig FILE.toml)."""
-    exported = run.suffix == ".onnx"
-    if threads is not None and not exported:
-        import torch
+    from mitas_data.evaluation.planners import is_exported
 
-        torch.set_num_threads(threads)
+    exported = is_exported(run)
     if exported and data:
         raise UsageError(
             "offline metrics (--data) need the run folder; an exported policy runs --sim and --rig",
@@ -72,6 +70,10 @@ def evaluate(
     if sim == bool(data):
         raise UsageError("give exactly one of --data PATH..., --sim and --rig FILE.toml")
     if data:
+        if threads is not None:
+            import torch
+
+            torch.set_num_threads(threads)
         from mitas_data.evaluation.offline import DIMS, evaluate_offline
 
         target = out or run / "eval_offline.json"
@@ -108,10 +110,7 @@ def evaluate(
         return
     from mitas_data.evaluation.closed_loop import evaluate_sim
 
-    target_dir = out or (
-        # an exported policy's results go beside it, named after it
-        run.with_name(f"{run.stem}_eval_sim_{task}") if exported else run / f"eval_sim_{task}"
-    )
+    target_dir = out or _results_dir(run, f"eval_sim_{task}")
     with progress_bar() as bar:
         job = bar.add_task(f"rollouts {task}", total=episodes)
         res = evaluate_sim(
@@ -157,11 +156,7 @@ def _eval_rig(
     from .record import render_episode
 
     config = load_rig_config(rig)
-    target = out or (
-        run.with_name(f"{run.stem}_eval_rig_{config.name}")
-        if run.suffix == ".onnx"
-        else run / f"eval_rig_{config.name}"
-    )
+    target = out or _results_dir(run, f"eval_rig_{config.name}")
     with contextlib.ExitStack() as stack:
         keys = stack.enter_context(KeyInput(sys.stdin.fileno())) if sys.stdin.isatty() else None
         res = evaluate_rig(
@@ -184,6 +179,13 @@ def _eval_rig(
         f"{config.name}; rollouts and eval_rig.json: {target}",
         highlight=False,
     )
+
+
+def _results_dir(run: Path, name: str) -> Path:
+    """Default results folder: inside a run folder; beside an exported policy, named after it."""
+    from mitas_data.evaluation.planners import is_exported
+
+    return run.with_name(f"{run.stem}_{name}") if is_exported(run) else run / name
 
 
 def register(app: typer.Typer) -> None:

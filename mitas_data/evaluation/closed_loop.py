@@ -152,7 +152,8 @@ def evaluate_sim(
     """Run ``episodes`` closed-loop rollouts of ``run`` on ``task``; episodes and a JSON summary
     (``eval_sim.json``) go to ``out``. ``max_steps`` cuts rollouts shorter than the task's own
     time limit (a cut rollout that has not succeeded counts as a failure). ``run`` may be a run
-    folder or an exported ``.onnx`` policy (``threads``: ONNX Runtime's threads)."""
+    folder or an exported ``.onnx`` policy (``threads``: the runtime's CPU threads, see
+    :func:`~mitas_data.evaluation.planners.load_planner`)."""
     from mitas_data.sim import make_env
     from mitas_data.sim.record import episode_file_name, episode_seed, record_sim_episode
 

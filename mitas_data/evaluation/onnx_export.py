@@ -46,12 +46,12 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 from mitas_data.errors import ConfigError, ExportError, OutputExistsError, UsageError
+from mitas_data.evaluation.onnx_policy import ONNX_FORMAT, OnnxPolicy
 from mitas_data.evaluation.runs import LoadedRun, load_run
 from mitas_data.model.flow import euler_times
 from mitas_data.model.policy import MitasPolicy
 from mitas_data.sensors import INPUT_SHAPES
 
-ONNX_FORMAT = 1  #: version of the graph's inputs, outputs and metadata above
 OPSET = 17
 
 
@@ -122,13 +122,12 @@ def export_onnx(
         raise OutputExistsError("exists", path=out, hint="pass --overwrite to replace it")
     loaded = load_run(run)  # refuses a missing or foreign checkpoint, nothing written yet
     stats = loaded.stats.action
-    tasks = loaded.checkpoint.meta.get("data", {}).get("tasks") or []
     meta = {
         "mitas.window": json.dumps(loaded.window.to_dict()),
         "mitas.source": json.dumps(
             {"checkpoint": loaded.checkpoint.path.name, "sha256": _weights_digest(loaded)}
         ),
-        "mitas.trained_tasks": json.dumps(list(tasks)),
+        "mitas.trained_tasks": json.dumps(loaded.trained_tasks),
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.part")
@@ -209,8 +208,6 @@ def export_policy(
             **meta,
         },
     )
-    from mitas_data.evaluation.onnx_policy import OnnxPolicy
-
     got = OnnxPolicy(path).chunk(
         {s: x.numpy() for s, x in zip(plan.sensors, example, strict=True)}, noise.numpy()
     )

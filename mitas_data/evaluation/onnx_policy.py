@@ -24,7 +24,8 @@ from mitas_data.data.windows import WindowConfig
 from mitas_data.errors import ConfigError, DataError, ExportError
 from mitas_data.sensors import INPUT_SHAPES
 
-#: the graph format this mitas reads (mitas_data.evaluation.onnx_export.ONNX_FORMAT, without torch)
+#: version of the exported graph's inputs, outputs and metadata (see
+#: :mod:`mitas_data.evaluation.onnx_export`, which writes it); newer files are refused
 ONNX_FORMAT = 1
 
 

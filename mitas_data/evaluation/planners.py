@@ -48,7 +48,7 @@ class TorchPlanner:
         self.sensors = loaded.sensors
         self.window = loaded.window
         self.horizon = loaded.policy.config.horizon
-        self.trained_tasks = list(loaded.checkpoint.meta.get("data", {}).get("tasks") or [])
+        self.trained_tasks = loaded.trained_tasks
         self.device = next(loaded.policy.parameters()).device
 
     def plan(
@@ -68,13 +68,23 @@ class TorchPlanner:
         return acts.astype(np.float64)
 
 
+def is_exported(path: str | Path) -> bool:
+    """Whether ``path`` names an exported policy (``mitas export onnx``) rather than a run."""
+    return Path(path).suffix == ".onnx"
+
+
 def load_planner(path: str | Path, *, device: str = "cpu", threads: int | None = None) -> Planner:
-    """A run folder / checkpoint folder (PyTorch) or an exported ``.onnx`` policy."""
-    path = Path(path)
-    if path.suffix == ".onnx":
+    """A run folder / checkpoint folder (PyTorch) or an exported ``.onnx`` policy.
+    ``threads``: the runtime's CPU threads (ONNX Runtime's intra-op threads, or
+    ``torch.set_num_threads``, which is process-wide); None keeps the runtime's default."""
+    if is_exported(path):
         from mitas_data.evaluation.onnx_policy import OnnxPolicy
 
         return OnnxPolicy(path, threads=threads)
+    import torch
+
     from mitas_data.evaluation.runs import load_run
 
+    if threads is not None:
+        torch.set_num_threads(threads)
     return TorchPlanner(load_run(path, device=device))

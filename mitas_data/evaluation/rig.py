@@ -132,17 +132,13 @@ def evaluate_rig(
 ) -> RigEvaluation:
     """Run ``episodes`` closed-loop rollouts of ``run`` on the rig of ``config``; episode files
     and ``eval_rig.json`` go to ``out``. Outcomes come from keys (``y``/``n``) or, on the
-    simulated robot, from its task. ``threads``: torch CPU threads (default 1: intra-op
-    threads spinning beside the recorder's threads slow a CPU plan down by 10-100×; None keeps
-    torch's setting)."""
+    simulated robot, from its task. ``threads``: the policy runtime's CPU threads (default 1:
+    intra-op threads spinning beside the recorder's threads slow a CPU plan down by 10-100×;
+    None keeps the runtime's setting)."""
     from mitas_data.evaluation.closed_loop import PolicyActor
     from mitas_data.evaluation.planners import load_planner
     from mitas_data.sim.record import episode_seed
 
-    if threads is not None and Path(run).suffix != ".onnx":
-        import torch
-
-        torch.set_num_threads(threads)
     planner = load_planner(Path(run), device=device, threads=threads)
     ev = next((s for s in config.sources if s.name == "evetac"), None)
     hw = (0, 0)

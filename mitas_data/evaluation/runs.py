@@ -36,6 +36,11 @@ class LoadedRun:
     def sensors(self) -> tuple[str, ...]:
         return self.policy.config.sensors
 
+    @property
+    def trained_tasks(self) -> list[str]:
+        """The tasks of the episodes the run was trained on (empty when not recorded)."""
+        return list(self.checkpoint.meta.get("data", {}).get("tasks") or [])
+
 
 def load_run(run: str | Path, *, device: str = "cpu") -> LoadedRun:
     """Load the newest checkpoint of ``run`` (or a checkpoint folder). Never unpickles."""
