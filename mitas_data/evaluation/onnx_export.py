@@ -69,7 +69,7 @@ class UnrolledPlan(nn.Module):
         self.steps = steps
         self.register_buffer("times", euler_times(steps))
         self.register_buffer("lo", lo)
-        self.register_buffer("span", torch.where(hi > lo, hi - lo, torch.ones_like(hi)))
+        self.register_buffer("span", hi - lo)  # as minmax_unnormalize: constant dims give lo
 
     def forward(self, *inputs: Tensor) -> tuple[Tensor, Tensor]:
         *obs_list, x = inputs  # one tensor per deployed sensor, then the noise (B, H, d_a)

@@ -23,6 +23,7 @@ from mitas_data.errors import (
 from mitas_data.evaluation.onnx_export import export_onnx
 from mitas_data.evaluation.onnx_policy import OnnxPolicy
 from mitas_data.evaluation.runs import load_run
+from mitas_data.functional import minmax_unnormalize
 from mitas_data.sim import record_sim
 from mitas_data.training.config import TrainConfig
 from mitas_data.training.loop import train
@@ -77,9 +78,7 @@ def test_exported_graph_equals_the_policy_on_recorded_windows(
             ).numpy()
         assert np.abs(chunk - want).max() < 1e-4
         lo, hi = policy.action_min, policy.action_max
-        np.testing.assert_allclose(
-            actions, (chunk + 1) * 0.5 * (hi - lo) + lo, rtol=1e-5, atol=1e-7
-        )
+        np.testing.assert_allclose(actions, minmax_unnormalize(chunk, lo, hi), rtol=1e-5, atol=1e-7)
         got.append(chunk)
     # not trivially equal: the chunk depends on the observation and the head moved the noise
     assert np.abs(got[0] - got[-1]).max() > 1e-3 and np.abs(got[0] - noise).max() > 1e-2
@@ -182,3 +181,21 @@ def test_cli_export_and_eval_of_an_exported_policy(
     assert main(["export", "onnx", str(run), "-o", str(out)]) == 2  # exists
     assert main(["eval", str(out), "--data", str(eps)]) == 2
     assert "need the run folder" in capsys.readouterr().err
+
+
+def test_graph_denormalises_a_constant_action_dimension_to_its_value() -> None:
+    from mitas_data.evaluation.onnx_export import UnrolledPlan
+    from mitas_data.model import build_model, preset
+    from mitas_data.sensors import INPUT_SHAPES
+
+    policy = build_model(preset("tiny", sensors="V")).eval()
+    lo = np.array([-0.01, 0.002, -0.01, -0.1], np.float32)
+    hi = np.array([0.01, 0.002, 0.01, 0.1], np.float32)  # dy never moved in the data
+    plan = UnrolledPlan(policy, steps=2, lo=torch.from_numpy(lo), hi=torch.from_numpy(hi))
+    x0 = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        chunk, actions = plan(torch.rand(1, *INPUT_SHAPES["wrist"]), x0)
+    np.testing.assert_allclose(
+        actions.numpy(), minmax_unnormalize(chunk.numpy(), lo, hi), rtol=1e-6, atol=1e-9
+    )
+    assert np.all(actions.numpy()[..., 1] == lo[1])
