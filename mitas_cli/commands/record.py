@@ -79,11 +79,32 @@ def record(
     kick_deg: Annotated[
         float, typer.Option(min=0.0, help="--rig sim: std of a kick's dyaw, in degrees.")
     ] = 0.0,
+    policy: Annotated[
+        Path | None,
+        typer.Option(
+            help="--rig sim: a trained run (or .onnx policy) drives instead of the expert, and "
+            "every recorded action is the privileged expert's for the state reached (DAgger "
+            "data: train on it with the demos; report such runs apart from plain cloning).",
+        ),
+    ] = None,
+    expert_mix: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="--policy: probability per step that the expert's action is executed instead "
+            "of the policy's (DAgger's beta).",
+        ),
+    ] = 0.0,
+    threads: Annotated[
+        int | None, typer.Option(min=1, help="--policy: CPU threads of the policy.")
+    ] = None,
 ) -> None:
     """Record episodes from a rig (default: the simulated rig).
 
     With --rig sim, a scripted expert with privileged state acts in the simulated rig and every
-    sensor stream is rendered at its own rate. With --rig FILE.toml, the devices of the rig
+    sensor stream is rendered at its own rate; with --policy RUN a trained policy acts and the
+    expert labels its steps (DAgger). With --rig FILE.toml, the devices of the rig
     config are recorded live (examples/rigs/dry-run.toml runs on any machine); Ctrl-C finishes
     the current episode cleanly.
     """
@@ -93,11 +114,20 @@ def record(
         raise UsageError(
             "--noise-mm, --noise-deg and --kick-* apply to --rig sim (the sim's expert)"
         )
+    if rig != "sim" and policy is not None:
+        raise UsageError("--policy applies to --rig sim (the expert labels come from the sim)")
+    if policy is None and (expert_mix or threads is not None):
+        raise UsageError("--expert-mix and --threads apply to --policy")
+    if policy is not None and (noise_mm or noise_deg or kick_rate or kick_mm or kick_deg):
+        raise UsageError("--noise-mm, --noise-deg and --kick-* perturb the expert, not --policy")
     if rig != "sim":
         _record_rig(Path(rig), out, episodes, duration, overwrite, keys, view, task)
         return
     if duration is not None or view is not None:
         raise UsageError("--duration and --view apply to a rig config, not to --rig sim")
+    if policy is not None:
+        _record_policy(policy, out, task or "key_insertion", episodes, seed, expert_mix, threads)
+        return
     from mitas_data.sim import DemoNoise, record_sim
 
     with progress_bar() as bar:
@@ -123,6 +153,36 @@ def record(
         console.print(f"  {r.path}  {r.duration_s:.1f} s  {mark}", highlight=False)
     console.print(
         f"recorded {len(results)} episode(s) in {out}; expert success {ok}/{len(results)}"
+    )
+
+
+def _record_policy(
+    run: Path,
+    out: Path,
+    task: str,
+    episodes: int,
+    seed: int,
+    expert_mix: float,
+    threads: int | None,
+) -> None:
+    from mitas_data.evaluation.dagger import record_dagger
+
+    with progress_bar() as bar:
+        job = bar.add_task(f"policy rollouts on {task}", total=episodes)
+        results = record_dagger(
+            run,
+            out,
+            task=task,
+            episodes=episodes,
+            seed=seed,
+            expert_mix=expert_mix,
+            threads=threads,
+            progress=lambda *_: bar.advance(job),
+        )
+    ok = sum(1 for r in results if r.success)
+    console.print(
+        f"recorded {len(results)} rollout(s) of {run} in {out}, labelled by the expert; "
+        f"success {ok}/{len(results)} (expert mix {expert_mix:g})"
     )
 
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from mitas_data.data.live import ObservationBuffer
-from mitas_data.errors import ConfigError, EpisodeWriteError
+from mitas_data.errors import ConfigError, OutputExistsError
 from mitas_data.evaluation.planners import Planner, load_planner
 
 
@@ -171,7 +171,7 @@ def evaluate_sim(
     if not overwrite:
         for p in targets:
             if p.exists():
-                raise EpisodeWriteError(
+                raise OutputExistsError(
                     "episode exists", path=p, hint="pass --overwrite to replace it"
                 )
     rollouts: list[Rollout] = []

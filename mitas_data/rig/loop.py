@@ -38,7 +38,7 @@ from mitas_data.functional.actions import MAX_STEP_M, MAX_STEP_RAD, clip_delta
 
 from ..episode import EpisodeInfo, EpisodeWriter, SensorInfo, partial_path
 from ..episode.codec import bounded_log_time
-from ..errors import EpisodeWriteError, MitasError, UsageError
+from ..errors import MitasError, OutputExistsError, UsageError
 from .base import HostClock, RobotState, Sample, Source
 from .config import RigConfig
 from .robot import build_robot
@@ -399,7 +399,7 @@ def _record_episode(s: _Session, index: int) -> RigEpisode:
     if not s.overwrite:
         for p in (path, partial_path(path)):
             if p.exists():
-                raise EpisodeWriteError("episode exists", path=p, hint="pass --overwrite")
+                raise OutputExistsError("episode exists", path=p, hint="pass --overwrite")
     try:
         s.robot.open(clock)
         for src in sources:

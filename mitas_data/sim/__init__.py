@@ -20,6 +20,7 @@ if TYPE_CHECKING:
     from mitas_data.sim.env import STREAM_NAMES, SimEnv, StepResult, make_env
     from mitas_data.sim.record import (
         DemoNoise,
+        ExpertLabels,
         RecordResult,
         episode_seed,
         record_sim,
@@ -34,6 +35,7 @@ _LAZY = {
     "StepResult": "env",
     "make_env": "env",
     "DemoNoise": "record",
+    "ExpertLabels": "record",
     "RecordResult": "record",
     "episode_seed": "record",
     "record_sim": "record",
@@ -55,6 +57,7 @@ __all__ = [
     "STREAM_NAMES",
     "TASKS",
     "DemoNoise",
+    "ExpertLabels",
     "RecordResult",
     "SimConfig",
     "SimEnv",

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo, partial_path
-from mitas_data.errors import EpisodeWriteError, InterruptedByUserError, SimError
+from mitas_data.errors import InterruptedByUserError, OutputExistsError, SimError
 from mitas_data.sim.config import SimConfig
 from mitas_data.sim.env import Samples, SimEnv, StepResult, make_env
 from mitas_data.sim.tasks import DEFAULT_TASK, TASKS
@@ -190,6 +190,23 @@ class DemoNoise:
         return out
 
 
+@dataclass(frozen=True, slots=True)
+class ExpertLabels:
+    """Record the privileged expert's action as the label of every step a policy executes
+    (DAgger: the policy's own states, the expert's corrections). ``expert_mix`` is the
+    probability per step that the expert's action is executed instead of the policy's."""
+
+    expert_mix: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.expert_mix) and 0.0 <= self.expert_mix <= 1.0):
+            raise SimError(f"expert_mix must be in [0, 1], got {self.expert_mix}")
+
+    def metadata(self) -> dict[str, str]:
+        """Episode metadata keys saying whose actions the labels are."""
+        return {"action_labels": "expert", "expert_mix": f"{self.expert_mix:g}"}
+
+
 def _run_episode(
     env: SimEnv,
     w: EpisodeWriter | None,
@@ -197,10 +214,12 @@ def _run_episode(
     act: Actor | None = None,
     max_steps: int | None = None,
     noise: DemoNoise | None = None,
+    labels: ExpertLabels | None = None,
 ) -> tuple[bool, int, int]:
     """Reset ``env`` with ``seed`` and run ``act`` (default: the expert, perturbed by ``noise``
     with the clean expert action recorded) to the end of the episode or ``max_steps``, writing
-    to ``w`` if given. Returns (success, steps, events)."""
+    to ``w`` if given. With ``labels`` (and ``act``), every recorded action is the expert's for
+    the state, whatever was executed. Returns (success, steps, events)."""
     r = env.reset(seed=seed)
     n_events = 0
     if w is not None:
@@ -210,18 +229,26 @@ def _run_episode(
     dart = noise if noise is not None and noise.active and act is None else None
     lim = np.array([env.config.hard_step_m] * 3 + [env.config.hard_step_rad])
     rng = np.random.default_rng([seed, 0xDA27])  # the noise: a function of the episode seed
+    relabel = labels is not None and act is not None
+    mix = labels.expert_mix if labels is not None else 0.0
     steps = 0
     while True:
+        # DAgger: the expert's action for the state, taken before the actor's step
+        label = env.expert_action() if relabel else None
         action = env.expert_action() if act is None else act(r)
+        if label is not None and mix > 0 and rng.random() < mix:
+            action = label
         if dart is not None:
             delta = rng.normal(0.0, dart.std())
             if dart.kicks and rng.random() < dart.kick_rate:
                 delta += rng.normal(0.0, dart.kick_std())
-            r = env.step(np.clip(action + delta, -lim, lim))
+            label, action = action, np.clip(action + delta, -lim, lim)
+        elif relabel:
+            action = np.clip(action, -lim, lim)
+        r = env.step(action)
+        if label is not None:
             t_action, _ = r.samples["action"][0]
-            r.samples["action"][0] = (t_action, np.asarray(action, np.float64))  # the label
-        else:
-            r = env.step(action)
+            r.samples["action"][0] = (t_action, np.asarray(label, np.float64))  # the label
         steps += 1
         if w is not None:
             n_events += write_samples(w, r.samples)
@@ -245,13 +272,17 @@ def record_sim_episode(
     max_steps: int | None = None,
     extra: dict[str, str] | None = None,
     noise: DemoNoise | None = None,
+    labels: ExpertLabels | None = None,
 ) -> RecordResult:
     """Record one episode of ``task`` to ``path``; ``seed`` is the dataset seed.
 
     ``act`` replaces the expert (e.g. a policy in closed loop, ``operator`` then names it);
     ``max_steps`` cuts the episode short of the task's time limit; ``noise`` perturbs the
-    executed expert actions (:class:`DemoNoise`, recorded in the metadata).
+    executed expert actions (:class:`DemoNoise`, recorded in the metadata); ``labels`` (with
+    ``act``) records the expert's action for every state the actor visits (DAgger data).
     """
+    if labels is not None and act is None:
+        raise SimError("expert labels relabel an actor's steps: pass act as well")
     if task not in TASKS:
         raise SimError(f"unknown task {task!r}", hint=f"choose one of: {', '.join(TASKS)}")
     cfg = config or (env.config if env is not None else SimConfig())
@@ -268,6 +299,7 @@ def record_sim_episode(
             "seed": str(ep_seed),
             "dataset_seed": str(seed),
             **(noise.metadata() if noise is not None and act is None else {}),
+            **(labels.metadata() if labels is not None else {}),
             **(extra or {}),
         },
     )
@@ -278,7 +310,7 @@ def record_sim_episode(
         calibration=calibration(cfg),
         overwrite=overwrite,
     ) as w:
-        success, steps, n_events = _run_episode(env, w, ep_seed, act, max_steps, noise)
+        success, steps, n_events = _run_episode(env, w, ep_seed, act, max_steps, noise, labels)
         metrics = env.metrics()
         w.set_outcome(success=success, extra={**metrics, "steps": str(steps)})
         counts = dict(w.counts)
@@ -322,7 +354,7 @@ def record_sim(
     if not overwrite:
         for p in targets:
             if p.exists():
-                raise EpisodeWriteError(
+                raise OutputExistsError(
                     "episode exists", path=p, hint="pass --overwrite to replace it"
                 )
     env = make_env(task, seed=seed, config=config)

@@ -92,3 +92,56 @@ def test_demo_kicks_are_rare_large_perturbations(tmp_path: Path) -> None:
     assert not DemoNoise(kick_rate=0.5).active  # a rate without a size kicks nothing
     with pytest.raises(SimError, match="kick rate"):
         DemoNoise(kick_rate=1.5, kick_mm=1.0)
+
+
+def test_expert_labels_record_the_experts_action_for_the_actors_states(tmp_path: Path) -> None:
+    """DAgger data: an actor drives (here one that only creeps forward), and each recorded
+    action is what the expert would do in the state the actor reached (checked by replaying the
+    actor with the expert queried at every step); the motion is the actor's, not the label."""
+    from mitas_data.sim import ExpertLabels, make_env
+
+    creep = np.array([1e-3, 0.0, 0.0, 0.0])
+    r = record_sim_episode(
+        tmp_path / "dagger.mcap",
+        task="key_insertion",
+        seed=3,
+        act=lambda _: creep,
+        max_steps=30,
+        labels=ExpertLabels(),
+    )
+    with EpisodeReader(r.path) as ep:
+        poses, acts = ep.read_poses(), ep.read_actions()
+        extra = dict(ep.info.extra)
+    assert extra["action_labels"] == "expert" and extra["expert_mix"] == "0"
+    env = make_env("key_insertion", seed=3)
+    env.reset(seed=episode_seed(3, 0))
+    expert = []
+    for _ in range(30):
+        expert.append(env.expert_action())
+        env.step(creep)
+    np.testing.assert_allclose(acts.delta, np.array(expert), atol=1e-9)
+    assert np.abs(np.diff(poses.position[:, 2])).max() < 1e-9  # the creeper never moved in z
+    assert np.abs(acts.delta[:, 2]).max() > 1e-4  # while the expert would have
+
+
+def test_expert_mix_one_executes_the_expert(tmp_path: Path) -> None:
+    """``expert_mix=1``: every step executes the label, so the episode is the expert's own."""
+    from mitas_data.sim import ExpertLabels
+
+    r = record_sim_episode(
+        tmp_path / "mix.mcap",
+        task="key_insertion",
+        seed=3,
+        act=lambda _: np.zeros(4),
+        labels=ExpertLabels(expert_mix=1.0),
+    )
+    assert r.success
+    with EpisodeReader(r.path) as ep:
+        poses, acts = ep.read_poses(), ep.read_actions()
+    moved = np.diff(poses.position[:, 2])[:20]
+    np.testing.assert_allclose(moved, acts.delta[:20, 2], atol=1e-9)
+    with pytest.raises(SimError, match="expert_mix"):
+        ExpertLabels(expert_mix=1.5)
+    with pytest.raises(SimError, match="pass act"):
+        record_sim_episode(tmp_path / "x.mcap", seed=1, labels=ExpertLabels())
+    assert not (tmp_path / "x.mcap").exists()
