@@ -59,6 +59,8 @@ VARIANTS: dict[str, tuple[str, bool]] = {
 #: Rough relative training cost per step (measured on one thread), to start the longest first.
 COST = {"V": 1.0, "V+G": 2.0, "V+G+E": 4.0, "V+G-cotrain": 3.0}
 PIECE = 200  # episodes per recording job
+DAGGER_MIXES = (0.0, 0.5)  # expert mix of each half of a DAgger round's rollouts
+DAGGER_SEED = 600_000  # reset seeds of DAgger rollouts: seed + 600000 + 20000 r + 10000 k
 DIMS = ("dx", "dy", "dz", "dyaw")
 _print_lock = threading.Lock()
 
@@ -263,6 +265,19 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
                 "first steps of an episode.",
                 "",
             ]
+    if p.get("dagger"):
+        d = p["dagger"]
+        lines += [
+            f"**DAgger rows** (`--dagger {d['rounds']}`, {d['episodes']} rollouts per round): "
+            "each variant's policy drives the sim (`mitas record --policy RUN`), half of the "
+            "rollouts alone, half with the expert executing each step with probability 0.5, "
+            "and every step is labelled with the privileged expert's action for the state the "
+            "policy reached (Ross et al., 2011); a new run of the same recipe and sensors is "
+            "trained on the demos plus every round's rollouts. This uses the privileged expert "
+            "beyond cloning demonstrations: the `+DAgger` rows are not part of the paper's "
+            "comparison.",
+            "",
+        ]
     lines += [
         "Reproduce (one command"
         + (f"; {total / 60:.0f} min here" if total else "")
@@ -419,6 +434,18 @@ def main(argv: list[str] | None = None) -> int:
         help="rare large perturbations of the demos (mitas record --kick-rate/--kick-mm/"
         "--kick-deg); the results go to OUT/<task>-kicks",
     )
+    ap.add_argument(
+        "--dagger",
+        type=int,
+        default=0,
+        metavar="ROUNDS",
+        help="after each variant, ROUNDS of DAgger: its policy's rollouts labelled by the "
+        "privileged expert (mitas record --policy), then a new run on demos + all rollouts; "
+        "reported as separate rows (VARIANT+DAgger), never mixed into the plain table",
+    )
+    ap.add_argument(
+        "--dagger-episodes", type=int, default=120, help="expert-labelled rollouts per round"
+    )
     args = ap.parse_args(argv)
     kicks = [float(x) for x in args.kicks.split(",")] if args.kicks else []
     if kicks and len(kicks) != 3:
@@ -480,6 +507,9 @@ def main(argv: list[str] | None = None) -> int:
             "seed": args.seed,
             "train_seed": args.train_seed,
             "demo_noise": demo_noise,
+            "dagger": {"rounds": args.dagger, "episodes": args.dagger_episodes}
+            if args.dagger
+            else None,
             "jobs": args.jobs,
             "machine": f"{os.cpu_count()} CPU cores, torch {torch.__version__}, "
             f"{args.jobs} job(s) at 1 torch thread, load average at start "
@@ -537,26 +567,28 @@ def main(argv: list[str] | None = None) -> int:
     res["expert_success"] = [wins, total]
     save()
 
-    def variant(name: str) -> None:
-        sensors, cotrain = VARIANTS[name]
-        run = work / "runs" / name
+    def fit_and_measure(
+        row: str, run: Path, data: list[Path], sensors: str, cotrain: bool, dest_name: str | None
+    ) -> None:
+        """Train ``run`` on ``data`` (unless reused), measure it, and report it as ``row``;
+        ``dest_name``: the folder under OUT its checkpoint is committed to (None: not kept)."""
         cfg = _expected_config(args.config, sensors, cotrain, args.steps, args.train_seed)
         logs = work / "logs"
         if args.reuse and _trained(run, cfg):
-            _log(f"{name}: reusing the trained run {run}")  # its timing: kept from before
+            _log(f"{row}: reusing the trained run {run}")  # its timing: kept from before
         else:
-            _log(f"{name}: training {cfg.steps} steps")
-            train_args = ["train", *[f for f, _ in pieces], "--out", run, "--config", args.config]
+            _log(f"{row}: training {cfg.steps} steps")
+            train_args = ["train", *data, "--out", run, "--config", args.config]
             train_args += ["--sensors", sensors, "--seed", args.train_seed, "--threads", 1]
             train_args += ["--force"] + (["--cotrain"] if cotrain else [])
             if args.steps is not None:
                 train_args += ["--steps", args.steps]
-            timed(f"train_{name}", _mitas(train_args, logs / f"train_{name}.log"))
+            timed(f"train_{row}", _mitas(train_args, logs / f"train_{row}.log"))
         from mitas_data.evaluation.runs import load_run
 
         with lock:
-            res["curves"][name] = loss_curve(run)
-            res["parameters"][name] = load_run(run).policy.count_parameters()["total"]
+            res["curves"][row] = loss_curve(run)
+            res["parameters"][row] = load_run(run).policy.count_parameters()["total"]
             plot_curves(dict(res["curves"]), out / "loss_curves.png")
         save()
         sim_dir = run / "eval_sim"
@@ -569,55 +601,88 @@ def main(argv: list[str] | None = None) -> int:
         }
         summary = sim_dir / "eval_sim.json"
         if not (args.reuse and _stamped(summary, stamp)):
-            _log(f"{name}: {args.rollouts} closed-loop rollouts")
+            _log(f"{row}: {args.rollouts} closed-loop rollouts")
             ev = ["eval", run, "--sim", "--task", args.task, "--episodes", args.rollouts]
             ev += ["--seed", rollout_seed, "--n-act", args.n_act, "--threads", 1]
             ev += ["--out", sim_dir, "--overwrite"]
-            timed(f"rollouts_{name}", _mitas(ev, logs / f"eval_sim_{name}.log"))
+            timed(f"rollouts_{row}", _mitas(ev, logs / f"eval_sim_{row}.log"))
             _stamp(summary, stamp)
         js = json.loads(summary.read_text())
-        js["run"] = f"{out.name}/{name}"  # no local paths in what is committed
+        js["run"] = f"{out.name}/{dest_name or row}"  # no local paths in what is committed
         rollouts = js.pop("rollouts", [])
         js.update(rollout_summary(rollouts))
         with lock:
-            res["closed_loop"][name] = js
-        _log(f"{name}: {js['successes']}/{js['episodes']} successes")
+            res["closed_loop"][row] = js
+        _log(f"{row}: {js['successes']}/{js['episodes']} successes")
         save()
         offline = run / "eval_offline.json"
         stamp = {"heldout": args.heldout, "steps": cfg.steps}
         if not (args.reuse and _stamped(offline, stamp)):
             ev = ["eval", run, "--data", held, "--seed", args.seed, "--threads", 1]
-            timed(f"offline_{name}", _mitas([*ev, "--out", offline], logs / f"offline_{name}.log"))
+            timed(f"offline_{row}", _mitas([*ev, "--out", offline], logs / f"offline_{row}.log"))
             _stamp(offline, stamp)
         probe = run / "probe.json"
         if not (args.reuse and _stamped(probe, stamp)):
             pr = ["probe", run, "--data", held, "--out", probe]
-            timed(f"probe_{name}", _mitas(pr, logs / f"probe_{name}.log"))
+            timed(f"probe_{row}", _mitas(pr, logs / f"probe_{row}.log"))
             _stamp(probe, stamp)
         off = json.loads(offline.read_text())
         with lock:
-            res["offline"][name] = {k: off[k] for k in ("mse_normalised", "mse_physical")}
+            res["offline"][row] = {k: off[k] for k in ("mse_normalised", "mse_physical")}
             rep = json.loads(probe.read_text())
-            res["probe"][name] = {k: rep[k] for k in ("episodes", "windows", "folds", "scores")}
+            res["probe"][row] = {k: rep[k] for k in ("episodes", "windows", "folds", "scores")}
             res["notes"] = reading(res)
-        dest = out / name
-        shutil.rmtree(dest, ignore_errors=True)
-        copy_for_inference(run, dest, extra=("metrics.jsonl",))
-        # no local paths in what is committed
-        local = [{**r, "path": Path(str(r.get("path", ""))).name} for r in rollouts]
-        sim_js = {**js, "run": f"{out.name}/{name}", "rollouts": local}
-        (dest / "eval_sim.json").write_text(json.dumps(sim_js, indent=2))
-        (dest / "eval_offline.json").write_text(json.dumps(res["offline"][name], indent=2))
-        (dest / "probe.json").write_text(json.dumps(res["probe"][name], indent=2))
+        if dest_name is not None:
+            dest = out / dest_name
+            shutil.rmtree(dest, ignore_errors=True)
+            copy_for_inference(run, dest, extra=("metrics.jsonl",))
+            # no local paths in what is committed
+            local = [{**r, "path": Path(str(r.get("path", ""))).name} for r in rollouts]
+            sim_js = {**js, "rollouts": local}
+            (dest / "eval_sim.json").write_text(json.dumps(sim_js, indent=2))
+            (dest / "eval_offline.json").write_text(json.dumps(res["offline"][row], indent=2))
+            (dest / "probe.json").write_text(json.dumps(res["probe"][row], indent=2))
         save()
+
+    def dagger_rollouts(name: str, policy: Path, r: int) -> list[Path]:
+        """Round ``r``'s expert-labelled rollouts of ``policy``: half of them with the policy
+        alone, half with the expert executing each step with probability 0.5."""
+        folders = []
+        for k, mix in enumerate(DAGGER_MIXES):
+            n = args.dagger_episodes // len(DAGGER_MIXES)
+            seed = args.seed + DAGGER_SEED + 20_000 * r + 10_000 * k
+            folder = work / "episodes" / "dagger" / name / f"round{r}_mix{mix:g}"
+            folders.append(folder)
+            if args.reuse and _count(folder) == n:
+                continue
+            _log(f"{name}: DAgger round {r}, {n} rollouts at expert mix {mix:g}")
+            shutil.rmtree(folder, ignore_errors=True)
+            rec = ["record", "--policy", policy, "--out", folder, "--task", args.task]
+            rec += ["--episodes", n, "--seed", seed, "--expert-mix", mix, "--threads", 1]
+            log = work / "logs" / f"dagger_{name}_r{r}_{k}.log"
+            timed(f"dagger_{name}_r{r}_{k}", _mitas(rec, log))
+        return folders
+
+    def variant(name: str) -> None:
+        sensors, cotrain = VARIANTS[name]
+        data = [f for f, _ in pieces]
+        run = work / "runs" / name
+        fit_and_measure(name, run, data, sensors, cotrain, name)
+        for r in range(1, args.dagger + 1):
+            data = data + dagger_rollouts(name, run, r)
+            run = work / "runs" / f"{name}-dagger{r}"
+            row = f"{name}+DAgger" + (f"{r}" if args.dagger > 1 else "")
+            last = r == args.dagger
+            fit_and_measure(row, run, data, sensors, cotrain, f"{name}-dagger" if last else None)
 
     order = sorted(variants, key=lambda v: -COST[v])
     with ThreadPoolExecutor(args.jobs) as pool:
         for f in [pool.submit(variant, v) for v in order]:
             f.result()
     # table rows in the paper's order, whatever order they finished in
+    rows = variants + [r for r in res["closed_loop"] if r not in variants]  # DAgger rows last
     for key in ("closed_loop", "offline", "probe", "curves"):
-        res[key] = {v: res[key][v] for v in variants if v in res[key]}
+        res[key] = {v: res[key][v] for v in rows if v in res[key]}
     res["notes"] = reading(res)
     res["status"] = "complete"
     for v, c in res["curves"].items():  # a stage reused without a timing: its time in steps

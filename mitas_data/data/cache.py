@@ -3,7 +3,8 @@
 Entries are folders of ``.npy`` arrays keyed by the episode's content fingerprint and the
 parameters that shape them: ``ep-*`` (stream counts, sensor sizes, actions), ``img-*`` (one
 image stream decoded and resized, uint8, with publish times), ``ev-*`` (ON − OFF event counts of
-every control step's window, int8 when that is exact for the event scale). Each is built in a
+every control step's window, int8 when that is exact for the event scale, stored sparse:
+:class:`EventCounts`). Each is built in a
 temporary folder and renamed into place, so two processes may build at once (one rename wins,
 the other's copy is dropped); the cache is trimmed to a byte bound, least recently used first,
 never removing an entry in use. Building reads the episode in bounded pieces.
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 from numpy.lib.format import open_memmap
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from mitas_data.data.windows import (
     WindowConfig,
@@ -186,15 +187,14 @@ def count_dtype(scale: float) -> type[np.integer[Any]]:
 def build_events(
     d: Path, path: Path, action_ns: NDArray[np.int64], cfg: WindowConfig, sensor_hw: tuple[int, int]
 ) -> None:
+    """Every control step's window of signed event counts, stored sparse (:class:`EventCounts`):
+    a window holds ~0.2 % non-zero cells in the sim (48 MB dense per 150-step episode)."""
     dt = count_dtype(cfg.event_scale)
     lim = np.iinfo(dt).max
-    out = open_memmap(
-        d / "counts.npy",
-        mode="w+",
-        dtype=dt,
-        shape=(len(action_ns), cfg.evetac_frames, *cfg.evetac_hw),
-    )
     starts = action_ns - cfg.window_ns
+    index: list[NDArray[np.int32]] = []
+    value: list[NDArray[Any]] = []
+    nnz = np.zeros(len(starts), np.int64)
     with EpisodeReader(path) as r:
         for g in range(0, len(starts), _EVENT_GROUP):
             st = starts[g : g + _EVENT_GROUP]
@@ -208,8 +208,44 @@ def build_events(
                 out_hw=cfg.evetac_hw,
             )
             np.clip(c, -lim, lim, out=c)
-            out[g : g + len(st)] = c
-    out.flush()
+            flat = c.reshape(len(st), -1)
+            rows, cols = np.nonzero(flat)  # row-major: sorted by window, then cell
+            index.append(cols.astype(np.int32))
+            value.append(flat[rows, cols].astype(dt))
+            nnz[g : g + len(st)] = np.bincount(rows, minlength=len(st))
+    offsets = np.concatenate([[0], np.cumsum(nnz)]).astype(np.int64)
+    np.save(d / "offsets.npy", offsets)
+    np.save(d / "index.npy", np.concatenate(index) if index else np.zeros(0, np.int32))
+    np.save(d / "value.npy", np.concatenate(value) if value else np.zeros(0, dt))
+    shape = [len(action_ns), cfg.evetac_frames, *cfg.evetac_hw]
+    (d / "shape.json").write_text(json.dumps(shape))
+
+
+class EventCounts:
+    """Read-only view of an ``ev-*`` entry: windows of signed event counts ``[N, bins, h, w]``
+    stored as CSR rows (``offsets`` [N + 1], ``index`` int32 flat cell, ``value``), memory-mapped;
+    indexing with an int array returns the dense windows, like the dense array would."""
+
+    def __init__(self, d: Path) -> None:
+        self.shape: tuple[int, ...] = tuple(json.loads((d / "shape.json").read_text()))
+        self._offsets = np.load(d / "offsets.npy")
+        self._index = np.load(d / "index.npy", mmap_mode="r")
+        self._value = np.load(d / "value.npy", mmap_mode="r")
+        self.dtype = self._value.dtype
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, rows: ArrayLike) -> NDArray[Any]:
+        r = np.asarray(rows, np.int64)
+        flat = r.reshape(-1)
+        cells = int(np.prod(self.shape[1:]))
+        out = np.zeros((len(flat), cells), self.dtype)
+        for k, row in enumerate(flat.tolist()):
+            a, b = int(self._offsets[row]), int(self._offsets[row + 1])
+            if b > a:
+                out[k, self._index[a:b]] = self._value[a:b]
+        return out.reshape(*r.shape, *self.shape[1:])
 
 
 @dataclass(frozen=True, slots=True)
@@ -217,7 +253,7 @@ class PreparedEpisode:
     """One episode's cache entries and window plan (small arrays only)."""
 
     path: Path
-    dirs: dict[str, Path]  # sensor key -> cache entry with frames.npy / counts.npy
+    dirs: dict[str, Path]  # sensor key -> cache entry (frames.npy, or EventCounts' arrays)
     action_ns: NDArray[np.int64]
     actions: NDArray[np.float32]
     obs_action: NDArray[np.int64]
@@ -259,7 +295,7 @@ def prepare_episode(
                 )
             key = (
                 f"ev-{fp}-{cfg.window_ns}-{cfg.evetac_frames}-{hw[0]}x{hw[1]}-"
-                f"{np.dtype(count_dtype(cfg.event_scale)).name}-v{v}"
+                f"{np.dtype(count_dtype(cfg.event_scale)).name}-csr-v{v}"
             )
             build = partial(
                 build_events,

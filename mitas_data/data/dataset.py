@@ -36,6 +36,7 @@ import torch
 from numpy.typing import NDArray
 
 from mitas_data.data.cache import (
+    EventCounts,
     PreparedEpisode,
     WindowCache,
     default_cache_dir,
@@ -156,7 +157,7 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         self._offsets = np.cumsum([0] + [len(e.obs_action) for e in self._episodes])
         self._lo = self.stats.action.min
         self._hi = self.stats.action.max
-        self._maps: dict[tuple[int, int, str], NDArray[Any]] = {}
+        self._maps: dict[tuple[int, int, str], NDArray[Any] | EventCounts] = {}
 
     def _stats(
         self,
@@ -184,10 +185,7 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
             # one episode's samples at a time: a list of all of them is ~40 MB of float32 per
             # episode for Evetac (32 windows of 16 x 120 x 160), 22 GB for 570 episodes
             for e in eps:
-                arr = np.load(
-                    e.dirs[s] / ("counts.npy" if self._is_events(s) else "frames.npy"),
-                    mmap_mode="r",
-                )
+                arr = self._open(e.dirs[s], s)
                 pick = np.unique(np.linspace(0, len(arr) - 1, _STATS_SAMPLES).astype(np.int64))
                 yield self._values(s, np.asarray(arr[pick]))
 
@@ -228,13 +226,18 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         """The rows (window indices) of episode ``e`` (``episodes[e]``)."""
         return range(int(self._offsets[e]), int(self._offsets[e + 1]))
 
-    def _map(self, e: int, sensor: str) -> NDArray[Any]:
+    def _map(self, e: int, sensor: str) -> NDArray[Any] | EventCounts:
         key = (os.getpid(), e, sensor)  # opened lazily in each worker process
         m = self._maps.get(key)
         if m is None:
-            name = "counts.npy" if self._is_events(sensor) else "frames.npy"
-            m = self._maps[key] = np.load(self._episodes[e].dirs[sensor] / name, mmap_mode="r")
+            m = self._maps[key] = self._open(self._episodes[e].dirs[sensor], sensor)
         return m
+
+    def _open(self, entry: Path, sensor: str) -> NDArray[Any] | EventCounts:
+        """A cache entry's array: event-count windows or memory-mapped uint8 frames."""
+        if self._is_events(sensor):
+            return EventCounts(entry)
+        return np.load(entry / "frames.npy", mmap_mode="r")
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not 0 <= int(i) < len(self):

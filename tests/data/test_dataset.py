@@ -335,3 +335,21 @@ def test_stats_memory_does_not_grow_with_the_episodes(data: Path, tmp_path: Path
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
     assert peaks[1] < 1.5 * peaks[0], peaks
+
+
+def test_event_windows_are_stored_sparse_and_index_like_a_dense_array(data: Path, cache: Path):
+    """The ``ev-*`` entry holds only the non-zero counts (CSR rows), and indexing it with an
+    array of any shape gives the dense windows (zero where no event fell)."""
+    from mitas_data.data.cache import EventCounts
+
+    ds = WindowDataset(data, sensors="V+G+E", cache_dir=cache)
+    entry = ds._episodes[0].dirs["evetac"]
+    counts = EventCounts(entry)
+    n, bins, h, w = counts.shape
+    dense = counts[np.arange(n)]
+    assert dense.shape == (n, bins, h, w) and dense.dtype == np.int8
+    stored = sum(f.stat().st_size for f in entry.iterdir())
+    assert np.count_nonzero(dense) > 0 and stored < dense.nbytes / 10
+    rows = np.array([[n - 1, 0], [0, 0]])
+    np.testing.assert_array_equal(counts[rows], dense[rows])
+    np.testing.assert_array_equal(counts[np.zeros(0, np.int64)], dense[:0])
