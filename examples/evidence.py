@@ -60,7 +60,7 @@ VARIANTS: dict[str, tuple[str, bool]] = {
 COST = {"V": 1.0, "V+G": 2.0, "V+G+E": 4.0, "V+G-cotrain": 3.0}
 PIECE = 200  # episodes per recording job
 DAGGER_MIXES = (0.0, 0.5)  # expert mix of each half of a DAgger round's rollouts
-DAGGER_SEED = 600_000  # reset seeds of DAgger rollouts: seed + 600000 + 20000 r + 10000 k
+DAGGER_SEED = 600_000  # DAgger rollouts of round r, half k: seed + 600000 + 20000 (r-1) + 10000 k
 DIMS = ("dx", "dy", "dz", "dyaw")
 _print_lock = threading.Lock()
 
@@ -650,7 +650,7 @@ def main(argv: list[str] | None = None) -> int:
         folders = []
         for k, mix in enumerate(DAGGER_MIXES):
             n = args.dagger_episodes // len(DAGGER_MIXES)
-            seed = args.seed + DAGGER_SEED + 20_000 * r + 10_000 * k
+            seed = args.seed + DAGGER_SEED + 20_000 * (r - 1) + 10_000 * k
             folder = work / "episodes" / "dagger" / name / f"round{r}_mix{mix:g}"
             folders.append(folder)
             if args.reuse and _count(folder) == n:

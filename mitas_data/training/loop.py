@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mitas_data.data.dataset import WindowDataset, to_model_batch
+from mitas_data.data.dataset import WindowDataset, to_model_batch, to_model_inputs
 from mitas_data.data.stats import NormStats
 from mitas_data.errors import CheckpointError, UsageError
 from mitas_data.model import MitasPolicy, ModelConfig, build_model
@@ -180,7 +180,7 @@ def validation_loss(
     losses = []
     with torch.no_grad():
         for i, idx in enumerate(sampler):
-            batch = to_model_batch(ds.batch(idx), device)
+            batch = to_model_batch(to_model_inputs(ds.batch(idx, compact=True), ds.config), device)
             losses.append(float(policy.loss(batch, generator=step_generator(config.seed, i, 1))))
     policy.train()
     return float(np.mean(losses))
@@ -230,7 +230,11 @@ def _batches(
         world=env.world,
         pool=start_pool(lengths, start_steps=config.start_steps, repeat=config.start_repeat),
     )
-    return ds.batch_loader(sampler, num_workers=config.num_workers, persistent_workers=False)
+    # compact batches (uint8 images, int8 event counts) are converted to float by
+    # to_model_inputs, bit-identical to the float fill and 4x fewer bytes to fill and move
+    return ds.batch_loader(
+        sampler, num_workers=config.num_workers, persistent_workers=False, compact=True
+    )
 
 
 def _optimizer_step(
@@ -321,9 +325,8 @@ def train(
     try:
         batches = _batches(train_ds, config, start, env)
         for step, batch in zip(range(start, config.steps), batches, strict=True):
-            loss_v, grad = _optimizer_step(
-                model, opt, to_model_batch(batch, dev), config, step, env
-            )
+            inputs = to_model_batch(to_model_inputs(batch, train_ds.config, device=dev), dev)
+            loss_v, grad = _optimizer_step(model, opt, inputs, config, step, env)
             now, done = time.perf_counter(), step + 1
             record: dict[str, Any] = {
                 "step": done,

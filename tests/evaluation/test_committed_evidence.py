@@ -22,8 +22,10 @@ def test_there_are_committed_runs() -> None:
 @pytest.mark.parametrize("run", RUNS, ids=lambda r: f"{r.parent.name}/{r.name}")
 def test_committed_run_loads_with_the_sensors_it_is_named_after(run: Path) -> None:
     loaded = load_run(run)
-    variant = run.name.split("-step")[0]
+    # V+G+E, V+G+E-step1500, V+G-cotrain, V+G+E-dagger: the sensor set before any suffix
+    variant = run.name.split("-")[0]
     assert loaded.sensors == parse_sensors(variant)
+    assert loaded.train_config.cotrain == run.name.endswith("-cotrain")
     summary = run / "eval_sim.json"
     if summary.exists():
         js = json.loads(summary.read_text())

@@ -287,8 +287,10 @@ def test_tensorboard_events_when_installed(tmp_path: Path, data: Path) -> None:
 
 
 def test_whole_batch_loader_gives_the_per_item_loss(data: Path) -> None:
-    """train() is fed whole batches (one WindowDataset.batch fill per step); the loss on the
-    first step's batch equals the loss on default_collate of the same items."""
+    """train() is fed whole compact batches (one WindowDataset.batch fill per step, integer
+    sensor arrays made float by to_model_inputs); the loss on the first step's batch equals the
+    loss on default_collate of the same float items."""
+    from mitas_data.data.dataset import to_model_inputs
     from mitas_data.model import build_model
     from mitas_data.training.distributed import Dist
     from mitas_data.training.loop import _batches, open_datasets
@@ -298,7 +300,9 @@ def test_whole_batch_loader_gives_the_per_item_loss(data: Path) -> None:
     cfg = TrainConfig(steps=2, batch_size=5, val_fraction=0.0, sensors="V+G+E")
     ds, _ = open_datasets([data], cfg)
     env = Dist()
-    whole = next(iter(_batches(ds, cfg, 0, env)))
+    compact = next(iter(_batches(ds, cfg, 0, env)))
+    assert compact["wrist"].dtype == torch.uint8 and compact["evetac"].dtype == torch.int8
+    whole = to_model_inputs(compact, ds.config)
     idx = next(iter(StepBatchSampler(n=len(ds), batch_size=5, seed=cfg.seed, start=0, steps=2)))
     items = torch.utils.data.default_collate([ds[i] for i in idx])
     assert whole.keys() == items.keys()
