@@ -164,6 +164,8 @@ def rollout_summary(rollouts: list[dict[str, Any]]) -> dict[str, float]:
         "max_depth_mm_mean": mean("max_depth_mm"),
         "abs_yaw_error_deg_mean": mean("yaw_error_deg", lambda v: abs(float(v))),
         "rim_catches_mean": mean("rim_catches"),
+        # share of rollouts whose key tip entered the keyway at all (max depth > 0)
+        "entered_fraction": mean("max_depth_mm", lambda v: float(float(v) > 0.0)),
     }
 
 
@@ -299,21 +301,22 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
         lines += [
             "## Closed-loop success (95 % Wilson interval)",
             "",
-            "| variant | successes | rate | 95 % CI | abs yaw err ° | yaw err / in-hand yaw "
-            "| rim catches | steps |",
-            "|---|---|---|---|---|---|---|---|",
+            "| variant | successes | rate | 95 % CI | entered keyway | abs yaw err ° "
+            "| yaw err / in-hand yaw | rim catches | steps |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         exp = res.get("expert_success")
         if exp:
             lines.append(
                 f"| expert (privileged; training demos) | {exp[0]}/{exp[1]} | "
-                f"{exp[0] / exp[1]:.0%} | | | | | |"
+                f"{exp[0] / exp[1]:.0%} | | | | | | |"
             )
         for k, v in sim.items():
             lo, hi = v["ci95"]
             lines.append(
                 f"| {k} | {v['successes']}/{v['episodes']} | {v['success_rate']:.0%} | "
-                f"[{lo:.0%}, {hi:.0%}] | {v['abs_yaw_error_deg_mean']:.1f} | "
+                f"[{lo:.0%}, {hi:.0%}] | {v.get('entered_fraction', float('nan')):.0%} | "
+                f"{v['abs_yaw_error_deg_mean']:.1f} | "
                 f"{v['yaw_error_vs_in_hand_yaw_slope']:.2f} | {v['rim_catches_mean']:.2f} | "
                 f"{v['steps_mean']:.0f} |"
             )
