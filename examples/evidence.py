@@ -675,15 +675,16 @@ def main(argv: list[str] | None = None) -> int:
             data = data + dagger_rollouts(name, run, r)
             run = work / "runs" / f"{name}-dagger{r}"
             row = f"{name}+DAgger" + (f"{r}" if args.dagger > 1 else "")
-            last = r == args.dagger
-            fit_and_measure(row, run, data, sensors, cotrain, f"{name}-dagger" if last else None)
+            fit_and_measure(row, run, data, sensors, cotrain, f"{name}-dagger{r}")
 
     order = sorted(variants, key=lambda v: -COST[v])
     with ThreadPoolExecutor(args.jobs) as pool:
         for f in [pool.submit(variant, v) for v in order]:
             f.result()
     # table rows in the paper's order, whatever order they finished in
-    rows = variants + [r for r in res["closed_loop"] if r not in variants]  # DAgger rows last
+    rows = list(variants)  # then the DAgger rows, round by round
+    for r in range(1, args.dagger + 1):
+        rows += [f"{v}+DAgger" + (f"{r}" if args.dagger > 1 else "") for v in variants]
     for key in ("closed_loop", "offline", "probe", "curves"):
         res[key] = {v: res[key][v] for v in rows if v in res[key]}
     res["notes"] = reading(res)
