@@ -134,6 +134,43 @@ class PolicyActor:
         return self._plan.pop(0)
 
 
+def episode_targets(out: str | Path, episodes: int, *, overwrite: bool) -> list[Path]:
+    """The rollout files ``out/episode_NNNNNN.mcap``; refused before anything is written if one
+    exists and ``overwrite`` is off."""
+    from mitas_data.sim.record import episode_file_name
+
+    targets = [Path(out) / episode_file_name(i) for i in range(episodes)]
+    if not overwrite:
+        for p in targets:
+            if p.exists():
+                raise OutputExistsError(
+                    "episode exists", path=p, hint="pass --overwrite to replace it"
+                )
+    return targets
+
+
+def policy_actor(
+    planner: Planner, env: Any, *, n_act: int, flow_steps: int, seed: int
+) -> Callable[[Any], np.ndarray]:
+    """One rollout's actor for ``record_sim_episode``: feeds every step's samples to a
+    :class:`PolicyActor` and returns its action clipped to the sim's hard per-step limits."""
+    cfg = env.config
+    limit = np.array([cfg.hard_step_m] * 3 + [cfg.hard_step_rad])
+    actor = PolicyActor(
+        planner,
+        event_hw=(cfg.evetac.height, cfg.evetac.width),
+        n_act=n_act,
+        flow_steps=flow_steps,
+        seed=seed,
+    )
+
+    def act(result: Any) -> np.ndarray:
+        actor.observe(result.samples)
+        return np.clip(actor.act(result.t_ns), -limit, limit)
+
+    return act
+
+
 def evaluate_sim(
     run: str | Path,
     *,
@@ -155,7 +192,7 @@ def evaluate_sim(
     folder or an exported ``.onnx`` policy (``threads``: the runtime's CPU threads, see
     :func:`~mitas_data.evaluation.planners.load_planner`)."""
     from mitas_data.sim import make_env
-    from mitas_data.sim.record import episode_file_name, episode_seed, record_sim_episode
+    from mitas_data.sim.record import episode_seed, record_sim_episode
 
     planner = load_planner(run, device=device, threads=threads)
     seen = planner.trained_tasks
@@ -166,29 +203,12 @@ def evaluate_sim(
             stacklevel=2,
         )
     env = make_env(task, seed=seed)
-    cfg = env.config
-    targets = [Path(out) / episode_file_name(i) for i in range(episodes)]
-    if not overwrite:
-        for p in targets:
-            if p.exists():
-                raise OutputExistsError(
-                    "episode exists", path=p, hint="pass --overwrite to replace it"
-                )
+    targets = episode_targets(out, episodes, overwrite=overwrite)
     rollouts: list[Rollout] = []
-    limit = np.array([cfg.hard_step_m] * 3 + [cfg.hard_step_rad])
     for i, path in enumerate(targets):
-        actor = PolicyActor(
-            planner,
-            event_hw=(cfg.evetac.height, cfg.evetac.width),
-            n_act=n_act,
-            flow_steps=flow_steps,
-            seed=episode_seed(seed, i),
+        act = policy_actor(
+            planner, env, n_act=n_act, flow_steps=flow_steps, seed=episode_seed(seed, i)
         )
-
-        def act(result: Any, actor: PolicyActor = actor) -> np.ndarray:
-            actor.observe(result.samples)
-            return np.clip(actor.act(result.t_ns), -limit, limit)
-
         rec = record_sim_episode(
             path,
             task=task,

@@ -14,10 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from mitas_data.errors import OutputExistsError
-from mitas_data.evaluation.closed_loop import PolicyActor
+from mitas_data.evaluation.closed_loop import episode_targets, policy_actor
 from mitas_data.evaluation.planners import load_planner
 
 
@@ -39,34 +36,17 @@ def record_dagger(
     actions as labels; ``expert_mix`` is the probability per step that the expert's action is
     executed instead (DAgger's beta). Returns the :class:`~mitas_data.sim.RecordResult` list."""
     from mitas_data.sim import ExpertLabels, make_env
-    from mitas_data.sim.record import episode_file_name, episode_seed, record_sim_episode
+    from mitas_data.sim.record import episode_seed, record_sim_episode
 
     labels = ExpertLabels(expert_mix=expert_mix)  # validates before anything is written
     planner = load_planner(run, threads=threads)
-    targets = [Path(out) / episode_file_name(i) for i in range(episodes)]
-    if not overwrite:
-        for p in targets:
-            if p.exists():
-                raise OutputExistsError(
-                    "episode exists", path=p, hint="pass --overwrite to replace it"
-                )
+    targets = episode_targets(out, episodes, overwrite=overwrite)
     env = make_env(task, seed=seed)
-    cfg = env.config
-    limit = np.array([cfg.hard_step_m] * 3 + [cfg.hard_step_rad])
     results = []
     for i, path in enumerate(targets):
-        actor = PolicyActor(
-            planner,
-            event_hw=(cfg.evetac.height, cfg.evetac.width),
-            n_act=n_act,
-            flow_steps=flow_steps,
-            seed=episode_seed(seed, i),
+        act = policy_actor(
+            planner, env, n_act=n_act, flow_steps=flow_steps, seed=episode_seed(seed, i)
         )
-
-        def act(result: Any, actor: PolicyActor = actor) -> np.ndarray:
-            actor.observe(result.samples)
-            return np.clip(actor.act(result.t_ns), -limit, limit)
-
         results.append(
             record_sim_episode(
                 path,
