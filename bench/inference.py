@@ -21,8 +21,10 @@ Run: ``PYTHONPATH=. .venv/bin/python bench/inference.py [--runs N] [--threads T]
 (``--only "vit V"`` times MiTaS V+G+E and that one variant).
 The last line is ``speedup_vs_naive: R`` for MiTaS V+G+E on the CPU (targets on a 2-core CPU:
 p50 <= 130 ms and R >= 1.5); before it, ``p50_ms_vge: X``: the V+G+E plan as deployed by
-``mitas export onnx`` in ONNX Runtime (skip with ``--no-onnx``; ``--deployed-only`` times that
-alone), with its max |difference| from the float32 reference over 16 recorded windows.
+``mitas export onnx`` and run by OpenVINO with bfloat16 compute (``mitas eval policy.onnx
+--runtime openvino-bf16``), timed beside the same graph in ONNX Runtime (float32) and the torch
+fast path (skip with ``--no-onnx``; ``--deployed-only`` times these alone), each with its max
+|difference| from the float32 reference over 16 recorded windows (allowed: 1e-2).
 """
 
 from __future__ import annotations
@@ -191,10 +193,11 @@ def bench(
 
 
 def deployed(runs: int, warmup: int, steps: int, threads: int) -> dict[str, object]:
-    """MiTaS V+G+E as deployed by ``mitas export onnx`` (one float32 graph in ONNX Runtime,
-    ``threads`` intra-op threads) against the torch fast path, calls interleaved. Accuracy:
-    max |chunk difference| against the torch float32 reference path (normalised units) over 16
-    windows of 2 recorded sim episodes, with the same start noise."""
+    """MiTaS V+G+E as deployed by ``mitas export onnx``: the one graph in ONNX Runtime (float32)
+    and in OpenVINO with bfloat16 compute (``--runtime openvino-bf16``), ``threads`` threads each,
+    against the torch fast path, calls interleaved. Accuracy: max |chunk difference| against the
+    torch float32 reference path (normalised units) over 16 windows of 2 recorded sim episodes,
+    with the same start noise. ``p50_ms_vge`` is the OpenVINO bf16 plan's p50."""
     import tempfile
 
     import numpy as np
@@ -216,9 +219,12 @@ def deployed(runs: int, warmup: int, steps: int, threads: int) -> dict[str, obje
         path = root / "policy.onnx"
         meta = {"mitas.window": json.dumps(ds.config.to_dict())}
         export_policy(policy, path, flow_steps=steps, action_min=lo, action_max=hi, meta=meta)
-        graph = OnnxPolicy(path, threads=threads)
-        x0 = graph.noise(0)
-        diffs = []
+        graphs = {
+            rt: OnnxPolicy(path, threads=threads, runtime=rt)
+            for rt in ("onnxruntime", "openvino-bf16")
+        }
+        x0 = graphs["onnxruntime"].noise(0)
+        diffs: dict[str, list[float]] = {rt: [] for rt in graphs}
         for i in range(len(rows)):
             one = {k: v[i : i + 1] for k, v in obs.items()}
             with torch.no_grad():
@@ -228,15 +234,18 @@ def deployed(runs: int, warmup: int, steps: int, threads: int) -> dict[str, obje
                     noise=torch.from_numpy(x0),
                     cached=False,
                 ).numpy()
-            diffs.append(float(np.abs(graph.chunk(one, x0) - ref).max()))
+            for rt, g in graphs.items():
+                diffs[rt].append(float(np.abs(g.chunk(one, x0) - ref).max()))
         one = {k: v[:1] for k, v in obs.items()}
         t_obs = {k: torch.from_numpy(v) for k, v in one.items()}
         t_x0 = torch.from_numpy(x0)
+        ort_g, ov_g = graphs["onnxruntime"], graphs["openvino-bf16"]
         with torch.no_grad():
-            (fast, _), (ort, ort_cpu) = _times(
+            (fast, _), (ort, ort_cpu), (ovb, ovb_cpu) = _times(
                 [
                     lambda: policy.sample(t_obs, steps=steps, noise=t_x0),
-                    lambda: graph.run(one, x0),
+                    lambda: ort_g.run(one, x0),
+                    lambda: ov_g.run(one, x0),
                 ],
                 runs,
                 warmup,
@@ -249,9 +258,14 @@ def deployed(runs: int, warmup: int, steps: int, threads: int) -> dict[str, obje
         "onnx_p95_ms": round(_pct(ort, 0.95), 2),
         "onnx_cpu_p50_ms": round(_pct(ort_cpu, 0.5), 2),
         "onnx_vs_torch_fast": round(_pct(fast, 0.5) / _pct(ort, 0.5), 3),
-        "onnx_max_abs_diff": max(diffs),
+        "onnx_max_abs_diff": max(diffs["onnxruntime"]),
+        "openvino_bf16_p50_ms": round(_pct(ovb, 0.5), 2),
+        "openvino_bf16_p95_ms": round(_pct(ovb, 0.95), 2),
+        "openvino_bf16_cpu_p50_ms": round(_pct(ovb_cpu, 0.5), 2),
+        "openvino_bf16_vs_onnx": round(_pct(ort, 0.5) / _pct(ovb, 0.5), 3),
+        "openvino_bf16_max_abs_diff": max(diffs["openvino-bf16"]),
         "windows": len(rows),
-        "p50_ms_vge": round(_pct(ort, 0.5), 2),
+        "p50_ms_vge": round(_pct(ovb, 0.5), 2),
     }
 
 
@@ -277,13 +291,13 @@ def main() -> int:
     ap.add_argument(
         "--deployed-only",
         action="store_true",
-        help="only the deployed (ONNX Runtime) V+G+E rows and the matmul rate",
+        help="only the deployed (ONNX Runtime, OpenVINO) V+G+E rows and the matmul rate",
     )
     ap.add_argument(
         "--no-onnx",
         dest="onnx",
         action="store_false",
-        help="skip the deployed (ONNX Runtime) V+G+E rows",
+        help="skip the deployed (ONNX Runtime, OpenVINO) V+G+E rows",
     )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -360,6 +374,12 @@ def main() -> int:
             f"{onnx['torch_fast_p50_ms']:.1f} / {onnx['torch_fast_p95_ms']:.1f} "
             f"(x{onnx['onnx_vs_torch_fast']:.2f}); max |diff| {onnx['onnx_max_abs_diff']:.1e} "
             f"over {onnx['windows']} recorded windows"
+        )
+        print(
+            "mitas V+G+E deployed in OpenVINO, bf16 compute (--runtime openvino-bf16), p50 / p95 "
+            f"ms: {onnx['openvino_bf16_p50_ms']:.1f} / {onnx['openvino_bf16_p95_ms']:.1f} "
+            f"(x{onnx['openvino_bf16_vs_onnx']:.2f} ONNX Runtime float32); max |diff| "
+            f"{onnx['openvino_bf16_max_abs_diff']:.1e} over {onnx['windows']} recorded windows"
         )
     print(f"load average after: {load1:.2f}; sgemm {gflops1:.0f} GFLOPS")
     print(f"mitas_vge_cpu_p50_ms: {target['p50_ms']}")

@@ -46,8 +46,16 @@ def evaluate(
         int | None,
         typer.Option(
             min=1,
-            help="CPU threads (torch, or ONNX Runtime for .onnx); 1 is often fastest for "
-            "batch-1 rollouts.",
+            help="CPU threads (torch, or the runtime of an .onnx policy); 1 is often fastest "
+            "for batch-1 rollouts.",
+        ),
+    ] = None,
+    runtime: Annotated[
+        str | None,
+        typer.Option(
+            help="Runtime of an exported .onnx policy: onnxruntime (default, float32), "
+            "openvino, or openvino-bf16 (bfloat16 compute where the CPU has it; ~2x faster).",
+            show_default=False,
         ),
     ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace existing rollout files.")] = False,
@@ -57,6 +65,8 @@ def evaluate(
     from mitas_data.evaluation.planners import is_exported
 
     exported = is_exported(run)
+    if runtime is not None and not exported:
+        raise UsageError("--runtime applies to an exported policy (.onnx)", path=run)
     if exported and data:
         raise UsageError(
             "offline metrics (--data) need the run folder; an exported policy runs --sim and --rig",
@@ -65,7 +75,9 @@ def evaluate(
     if rig is not None:
         if sim or data:
             raise UsageError("give exactly one of --data PATH..., --sim and --rig FILE.toml")
-        _eval_rig(run, rig, episodes, out, duration, n_act, flow_steps, seed, threads, overwrite)
+        _eval_rig(
+            run, rig, episodes, out, duration, n_act, flow_steps, seed, threads, runtime, overwrite
+        )
         return
     if sim == bool(data):
         raise UsageError("give exactly one of --data PATH..., --sim and --rig FILE.toml")
@@ -123,6 +135,7 @@ def evaluate(
             flow_steps=flow_steps,
             overwrite=overwrite,
             threads=threads,
+            runtime=runtime,
             progress=lambda done, total, r: bar.update(job, completed=done),
         )
     lo, hi = res.ci95
@@ -144,6 +157,7 @@ def _eval_rig(
     flow_steps: int,
     seed: int,
     threads: int | None,
+    runtime: str | None,
     overwrite: bool,
 ) -> None:
     import contextlib
@@ -170,6 +184,7 @@ def _eval_rig(
             flow_steps=flow_steps,
             seed=seed,
             threads=threads or 1,
+            runtime=runtime,
             overwrite=overwrite,
             on_episode=render_episode,
             status=lambda msg: console.print(f"[dim]{msg}[/]", highlight=False),

@@ -184,17 +184,19 @@ def evaluate_sim(
     device: str = "cpu",
     max_steps: int | None = None,
     threads: int | None = None,
+    runtime: str | None = None,
     progress: Callable[[int, int, Rollout], None] | None = None,
 ) -> SimEvaluation:
     """Run ``episodes`` closed-loop rollouts of ``run`` on ``task``; episodes and a JSON summary
     (``eval_sim.json``) go to ``out``. ``max_steps`` cuts rollouts shorter than the task's own
     time limit (a cut rollout that has not succeeded counts as a failure). ``run`` may be a run
     folder or an exported ``.onnx`` policy (``threads``: the runtime's CPU threads, see
-    :func:`~mitas_data.evaluation.planners.load_planner`)."""
+    :func:`~mitas_data.evaluation.planners.load_planner`; ``runtime``: the exported policy's
+    runtime, as there)."""
     from mitas_data.sim import make_env
     from mitas_data.sim.record import episode_seed, record_sim_episode
 
-    planner = load_planner(run, device=device, threads=threads)
+    planner = load_planner(run, device=device, threads=threads, runtime=runtime)
     seen = planner.trained_tasks
     if seen and task not in seen:
         warnings.warn(

@@ -9,6 +9,9 @@ The graph (format :data:`ONNX_FORMAT`, stored in the model's metadata) computes 
     outputs  chunk    float32 (1, H, d_a): the normalised chunk (what MitasPolicy.sample returns)
              actions  float32 (1, H, d_a): the chunk in physical units [m, m, m, rad]
                       (min-max de-normalisation with the run's action statistics)
+             tokens.<sensor>  float32 (1, n_s, D): each sensor's tokens out of its stem and
+                      embedding, before fusion (MiTaS encoders only): where a runtime may cut
+                      the graph (``openvino-bf16`` runs the image stems up to here in float32)
 
 One observation per call (batch 1, as on the robot): with every shape fixed, ONNX Runtime folds
 the shape arithmetic away (measured: 1.34x faster than the same graph with a dynamic batch axis).
@@ -48,11 +51,17 @@ from torch import Tensor, nn
 from mitas_data.errors import ConfigError, ExportError, OutputExistsError, UsageError
 from mitas_data.evaluation.onnx_policy import ONNX_FORMAT, OnnxPolicy
 from mitas_data.evaluation.runs import LoadedRun, load_run
+from mitas_data.model.encoder import MitasEncoder
 from mitas_data.model.flow import euler_times
 from mitas_data.model.policy import MitasPolicy
 from mitas_data.sensors import INPUT_SHAPES
 
 OPSET = 17
+
+
+def token_output(sensor: str) -> str:
+    """Name of the graph output holding ``sensor``'s tokens before fusion (MiTaS encoders)."""
+    return f"tokens.{sensor}"
 
 
 class UnrolledPlan(nn.Module):
@@ -71,15 +80,21 @@ class UnrolledPlan(nn.Module):
         self.register_buffer("lo", lo)
         self.register_buffer("span", hi - lo)  # as minmax_unnormalize: constant dims give lo
 
-    def forward(self, *inputs: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(self, *inputs: Tensor) -> tuple[Tensor, ...]:
         *obs_list, x = inputs  # one tensor per deployed sensor, then the noise (B, H, d_a)
         obs = dict(zip(self.sensors, obs_list, strict=True))
-        cond = self.policy.encoder(obs, self.sensors)  # (B, N, D)
+        encoder = self.policy.encoder
+        tokens: list[Tensor] = []
+        if isinstance(encoder, MitasEncoder):  # per-sensor tokens as outputs (cut points)
+            tokens = [encoder.stem_tokens(obs, s) for s in self.sensors]  # each (B, n_s, D)
+            cond = encoder.fuse(tokens)  # (B, N, D)
+        else:
+            cond = encoder(obs, self.sensors)
         x = self.policy.head.integrate(x, cond, self.times)  # K Euler steps, (B, H, d_a)
         if self.policy.prior is not None:
             x = x + self.policy.prior(cond, self.sensors)
         actions = (x + 1.0) * 0.5 * self.span + self.lo
-        return x, actions
+        return (x, actions, *tokens)
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +201,12 @@ def export_policy(
             (*example, noise),
             str(path),
             input_names=names,
-            output_names=["chunk", "actions"],
+            output_names=["chunk", "actions"]
+            + (
+                [token_output(s) for s in plan.sensors]
+                if isinstance(policy.encoder, MitasEncoder)
+                else []
+            ),
             opset_version=OPSET,
             dynamo=False,
         )

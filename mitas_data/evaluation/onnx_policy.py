@@ -1,19 +1,32 @@
-"""Run a policy exported by ``mitas export onnx`` with ONNX Runtime, without torch.
+"""Run a policy exported by ``mitas export onnx`` without torch, in ONNX Runtime or OpenVINO.
 
     from mitas_data.evaluation.onnx_policy import OnnxPolicy
-    policy = OnnxPolicy("policy.onnx")
+    policy = OnnxPolicy("policy.onnx")                           # ONNX Runtime, float32
+    policy = OnnxPolicy("policy.onnx", runtime="openvino-bf16")  # OpenVINO, bfloat16 compute
     actions = policy.plan(obs, seed=0)   # (H, 4) [m, m, m, rad] for one observation
 
 ``obs`` maps each of ``policy.sensors`` to one float32 observation of
 :data:`mitas_data.sensors.INPUT_SHAPES` (with or without a leading batch axis of 1), as
 :class:`mitas_data.data.live.ObservationBuffer` builds it. The graph's layout is documented in
 :mod:`mitas_data.evaluation.onnx_export`.
+
+Runtimes (:data:`RUNTIMES`), all reading the same file:
+
+* ``onnxruntime`` (default): float32, equal to the PyTorch reference within float rounding;
+* ``openvino``: OpenVINO's CPU plugin in float32 (same accuracy);
+* ``openvino-bf16``: OpenVINO computing convolutions and matrix products in bfloat16 where the
+  CPU has native bf16 instructions (AVX-512 BF16 or AMX; elsewhere it runs float32), except the
+  wrist and GelSight stems (:data:`F32_STEMS`), which run in float32 up to the graph's
+  ``tokens.<sensor>`` outputs: the graph is cut there into two compiled models. Measured on the
+  2-core development CPU (AVX-512 BF16): paper-size V+G+E, K = 10, faster than ONNX Runtime
+  float32 by the factor in docs/deploy.md, chunks within 1e-2 of the float32 reference.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+import warnings
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -28,32 +41,152 @@ from mitas_data.sensors import INPUT_SHAPES
 #: :mod:`mitas_data.evaluation.onnx_export`, which writes it); newer files are refused
 ONNX_FORMAT = 1
 
+#: the runtimes an exported policy runs in (see the module docstring)
+RUNTIMES = ("onnxruntime", "openvino", "openvino-bf16")
+
+#: one call of a loaded graph: input name -> array  ->  (chunk, actions)
+RunFn = Callable[[dict[str, Any]], tuple[NDArray[np.float32], NDArray[np.float32]]]
+
+
+def _onnxruntime(path: Path, threads: int | None) -> tuple[RunFn, dict[str, str]]:
+    try:
+        import onnxruntime as ort
+    except ImportError as err:  # pragma: no cover - depends on the install
+        raise ExportError(
+            "onnxruntime is not installed", path=path, hint="pip install 'mitas[deploy]'"
+        ) from err
+    opts = ort.SessionOptions()
+    if threads is not None:
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+    try:
+        session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    except Exception as err:  # onnxruntime raises its own exception types
+        raise ExportError(f"not an ONNX model: {str(err).splitlines()[0]}", path=path) from err
+
+    def run(feeds: dict[str, Any]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        chunk, actions = session.run(["chunk", "actions"], feeds)
+        return np.asarray(chunk), np.asarray(actions)
+
+    return run, dict(session.get_modelmeta().custom_metadata_map)
+
+
+#: sensors whose stems ``openvino-bf16`` keeps in float32: their grasp and pose signal is a
+#: small deviation on a large common image, which bfloat16's 8-bit mantissa rounds away
+#: (measured on a trained tiny V+G+E over recorded windows: the whole graph in bf16 moves the
+#: chunk by up to 5.6e-2, these two stems in float32 and the rest in bf16 by 4.9e-3)
+F32_STEMS = ("wrist", "gelsight")
+
+
+def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, dict[str, str]]:
+    try:
+        import openvino as ov
+    except ImportError as err:  # pragma: no cover - depends on the install
+        raise ExportError(
+            "openvino is not installed", path=path, hint="pip install 'mitas[deploy]'"
+        ) from err
+    core = ov.Core()
+    try:
+        model = core.read_model(str(path))
+    except Exception as err:  # OpenVINO raises its own exception types
+        raise ExportError(f"not an ONNX model: {str(err).splitlines()[0]}", path=path) from err
+    rt = model.get_rt_info()  # the ONNX file's metadata_props, under "framework" (no .get)
+    framework: dict[str, Any] = dict(rt["framework"]) if "framework" in rt else {}
+    meta = {k: v.astype(str) for k, v in framework.items()}
+    outputs = {name for o in model.outputs for name in o.get_names()}
+    cut = [s for s in F32_STEMS if f"tokens.{s}" in outputs]
+
+    def compile_(m: Any, precision: str) -> Any:
+        config: dict[str, Any] = {
+            "INFERENCE_PRECISION_HINT": precision,
+            "PERFORMANCE_HINT": "LATENCY",
+            "NUM_STREAMS": 1,
+        }
+        if threads is not None:
+            config["INFERENCE_NUM_THREADS"] = threads
+        try:
+            return core.compile_model(m, "CPU", config)
+        except Exception as err:
+            msg = str(err).splitlines()[0]
+            raise ExportError(f"OpenVINO cannot compile it: {msg}", path=path) from err
+
+    if not bf16 or not cut:
+        if bf16:
+            warnings.warn(
+                f"{path.name} has no per-sensor token outputs (exported by an older mitas): "
+                "running it in float32; export it again for bf16",
+                stacklevel=3,
+            )
+        whole = compile_(model, "f32")
+        request = whole.create_infer_request()
+        out_chunk, out_actions = whole.output("chunk"), whole.output("actions")
+
+        def run(feeds: dict[str, Any]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+            res = request.infer(feeds)
+            return np.array(res[out_chunk], np.float32), np.array(res[out_actions], np.float32)
+
+        return run, meta
+    stems, rest = _split(path, cut)
+    head_f32 = compile_(core.read_model(str(stems)), "f32")
+    tail_bf16 = compile_(core.read_model(str(rest)), "bf16")
+    for f in (stems, rest):
+        f.unlink()
+    stems.parent.rmdir()
+    r_stems, r_rest = head_f32.create_infer_request(), tail_bf16.create_infer_request()
+    token_outs = {f"tokens.{s}": head_f32.output(f"tokens.{s}") for s in cut}
+    rest_inputs = {n for i in tail_bf16.inputs for n in i.get_names()}
+    out_chunk, out_actions = tail_bf16.output("chunk"), tail_bf16.output("actions")
+
+    def run_split(feeds: dict[str, Any]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        res = r_stems.infer({s: feeds[s] for s in cut})
+        tail = {k: v for k, v in feeds.items() if k in rest_inputs}
+        tail.update({name: res[o] for name, o in token_outs.items()})
+        out = r_rest.infer(tail)
+        return np.array(out[out_chunk], np.float32), np.array(out[out_actions], np.float32)
+
+    return run_split, meta
+
+
+def _split(path: Path, cut: list[str]) -> tuple[Path, Path]:
+    """``path``'s graph cut at the ``tokens.<sensor>`` outputs of ``cut``, as two temporary
+    files: the stems of ``cut`` (their inputs -> their tokens) and the rest (those tokens, the
+    other inputs -> chunk, actions)."""
+    import tempfile
+
+    import onnx
+    from onnx.utils import Extractor
+
+    model = onnx.shape_inference.infer_shapes(onnx.load(str(path)))
+    tokens = [f"tokens.{s}" for s in cut]
+    others = [i.name for i in model.graph.input if i.name not in cut]
+    ex = Extractor(model)
+    folder = Path(tempfile.mkdtemp(prefix="mitas-ov-"))
+    stems, rest = folder / "stems.onnx", folder / "rest.onnx"
+    onnx.save(ex.extract_model(list(cut), tokens), str(stems))
+    onnx.save(ex.extract_model(tokens + others, ["chunk", "actions"]), str(rest))
+    return stems, rest
+
 
 class OnnxPolicy:
     """An exported plan: sensors, K, horizon, window parameters and action statistics from the
-    file's metadata; ``chunk`` (normalised) and ``plan`` (physical) run it."""
+    file's metadata; ``chunk`` (normalised) and ``plan`` (physical) run it in ``runtime`` (one of
+    :data:`RUNTIMES`) with ``threads`` CPU threads (None: the runtime's default)."""
 
-    def __init__(self, path: str | Path, *, threads: int | None = None) -> None:
-        try:
-            import onnxruntime as ort
-        except ImportError as err:  # pragma: no cover - depends on the install
-            raise ExportError(
-                "onnxruntime is not installed", path=path, hint="pip install 'mitas[deploy]'"
-            ) from err
+    def __init__(
+        self, path: str | Path, *, threads: int | None = None, runtime: str = "onnxruntime"
+    ) -> None:
+        if runtime not in RUNTIMES:
+            raise ConfigError(
+                f"unknown runtime {runtime!r}; one of {', '.join(RUNTIMES)}", field="runtime"
+            )
         self.path = Path(path)
+        self.runtime = runtime
         if not self.path.is_file():
             raise ExportError("no such exported policy", path=self.path)
-        opts = ort.SessionOptions()
-        if threads is not None:
-            opts.intra_op_num_threads = threads
-            opts.inter_op_num_threads = 1
-        try:
-            self.session = ort.InferenceSession(
-                str(self.path), opts, providers=["CPUExecutionProvider"]
-            )
-        except Exception as err:  # onnxruntime raises its own exception types
-            raise ExportError(f"not an ONNX model: {str(err).splitlines()[0]}", path=path) from err
-        meta: dict[str, str] = self.session.get_modelmeta().custom_metadata_map
+        if runtime == "onnxruntime":
+            self._run, meta = _onnxruntime(self.path, threads)
+        else:
+            self._run, meta = _openvino(self.path, threads, bf16=runtime == "openvino-bf16")
         if "mitas.format" not in meta:
             raise ExportError("not a policy exported by mitas (no mitas metadata)", path=path)
         if int(meta["mitas.format"]) > ONNX_FORMAT:
@@ -115,8 +248,7 @@ class OnnxPolicy:
         self, obs: Mapping[str, Any], noise: NDArray[np.float32]
     ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """(normalised chunk, physical actions), each (1, H, d_a), from ``noise`` (1, H, d_a)."""
-        chunk, actions = self.session.run(["chunk", "actions"], self._feeds(obs, noise))
-        return np.asarray(chunk), np.asarray(actions)
+        return self._run(self._feeds(obs, noise))
 
     def chunk(self, obs: Mapping[str, Any], noise: NDArray[np.float32]) -> NDArray[np.float32]:
         """The normalised chunk (1, H, d_a), as ``MitasPolicy.sample`` returns it."""

@@ -5,7 +5,7 @@ for a chunk whenever the previous one is used up. Two kinds exist:
 
 - :class:`TorchPlanner`: a trained run folder (``load_run``), the policy in PyTorch;
 - :class:`~mitas_data.evaluation.onnx_policy.OnnxPolicy`: a file written by
-  ``mitas export onnx``, run by ONNX Runtime without torch.
+  ``mitas export onnx``, run by ONNX Runtime or OpenVINO without torch.
 
 :func:`load_planner` picks by the path (``*.onnx`` files are exported policies).
 """
@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mitas_data.data.windows import WindowConfig
+from mitas_data.errors import UsageError
 
 if TYPE_CHECKING:
     from mitas_data.evaluation.runs import LoadedRun
@@ -73,14 +74,28 @@ def is_exported(path: str | Path) -> bool:
     return Path(path).suffix == ".onnx"
 
 
-def load_planner(path: str | Path, *, device: str = "cpu", threads: int | None = None) -> Planner:
+def load_planner(
+    path: str | Path,
+    *,
+    device: str = "cpu",
+    threads: int | None = None,
+    runtime: str | None = None,
+) -> Planner:
     """A run folder / checkpoint folder (PyTorch) or an exported ``.onnx`` policy.
-    ``threads``: the runtime's CPU threads (ONNX Runtime's intra-op threads, or
-    ``torch.set_num_threads``, which is process-wide); None keeps the runtime's default."""
+    ``threads``: the runtime's CPU threads (the ONNX runtime's, or ``torch.set_num_threads``,
+    which is process-wide); None keeps the runtime's default. ``runtime``: for an exported
+    policy, one of :data:`~mitas_data.evaluation.onnx_policy.RUNTIMES` (default
+    ``onnxruntime``); a run folder takes none."""
     if is_exported(path):
         from mitas_data.evaluation.onnx_policy import OnnxPolicy
 
-        return OnnxPolicy(path, threads=threads)
+        return OnnxPolicy(path, threads=threads, runtime=runtime or "onnxruntime")
+    if runtime is not None:
+        raise UsageError(
+            "a runtime is chosen for an exported policy (.onnx); a run folder runs in torch",
+            path=path,
+            hint="mitas export onnx RUN -o policy.onnx",
+        )
     import torch
 
     from mitas_data.evaluation.runs import load_run

@@ -126,6 +126,7 @@ def evaluate_rig(
     seed: int = 0,
     device: str = "cpu",
     threads: int | None = 1,
+    runtime: str | None = None,
     overwrite: bool = False,
     on_episode: Callable[[RigEpisode], None] | None = None,
     status: Callable[[str], None] | None = None,
@@ -134,12 +135,13 @@ def evaluate_rig(
     and ``eval_rig.json`` go to ``out``. Outcomes come from keys (``y``/``n``) or, on the
     simulated robot, from its task. ``threads``: the policy runtime's CPU threads (default 1:
     intra-op threads spinning beside the recorder's threads slow a CPU plan down by 10-100×;
-    None keeps the runtime's setting)."""
+    None keeps the runtime's setting; ``runtime``: an exported policy's runtime, see
+    :func:`~mitas_data.evaluation.planners.load_planner`)."""
     from mitas_data.evaluation.closed_loop import PolicyActor
     from mitas_data.evaluation.planners import load_planner
     from mitas_data.sim.record import episode_seed
 
-    planner = load_planner(Path(run), device=device, threads=threads)
+    planner = load_planner(Path(run), device=device, threads=threads, runtime=runtime)
     ev = next((s for s in config.sources if s.name == "evetac"), None)
     hw = (0, 0)
     if ev is not None:

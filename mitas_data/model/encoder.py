@@ -136,9 +136,13 @@ class MitasEncoder(nn.Module):
         """One sensor's tokens before fusion (B, rows·cols, D): its stem and embedding."""
         return self.embeds[sensor](self._stem(obs, sensor))  # type: ignore[no-any-return]
 
+    def fuse(self, tokens: list[Tensor]) -> Tensor:
+        """The sensors' ``stem_tokens`` (each (B, n_s, D), canonical order) -> the conditioning
+        tokens (B, N, D): the extra tokens appended, then the fusion layers."""
+        # the batch size from a tensor, not an int: a traced (ONNX) graph keeps it dynamic
+        extra = self.extra.expand(tokens[0].shape[0], -1, -1)
+        return self.fusion(torch.cat([*tokens, extra], dim=1))  # type: ignore[no-any-return]
+
     def forward(self, obs: Mapping[str, Tensor], sensors: tuple[str, ...]) -> Tensor:
         check_obs(obs, sensors)
-        tokens = [self.embeds[s](self._stem(obs, s)) for s in sensors]
-        # the batch size from a tensor, not an int: a traced (ONNX) graph keeps it dynamic
-        tokens.append(self.extra.expand(tokens[0].shape[0], -1, -1))
-        return self.fusion(torch.cat(tokens, dim=1))
+        return self.fuse([self.stem_tokens(obs, s) for s in sensors])

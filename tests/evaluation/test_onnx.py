@@ -86,10 +86,105 @@ def test_exported_graph_equals_the_policy_on_recorded_windows(
     np.testing.assert_allclose(one, actions[0], rtol=1e-5, atol=1e-7)
 
 
+EVIDENCE_RUN = (
+    Path(__file__).resolve().parents[2]
+    / "docs"
+    / "evidence"
+    / "key_insertion-dagger"
+    / "V+G+E-dagger2"
+)
+
+
+@pytest.fixture(scope="module")
+def evidence_export(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(episodes, exported .onnx) of the committed V+G+E evidence checkpoint, K = 10 as deployed."""
+    root = tmp_path_factory.mktemp("onnx-evidence")
+    record_sim(root / "eps", task="key_insertion", episodes=2, seed=11)
+    export_onnx(EVIDENCE_RUN, root / "policy.onnx", flow_steps=10)
+    return root / "eps", root / "policy.onnx"
+
+
+@pytest.mark.parametrize(("runtime", "tol"), [("openvino", 1e-4), ("openvino-bf16", 1e-2)])
+def test_openvino_runs_the_same_file_within_its_tolerance_on_recorded_windows(
+    evidence_export: tuple[Path, Path], runtime: str, tol: float, tmp_path: Path
+) -> None:
+    """Issue 18's accuracy check on a trained policy (the committed V+G+E evidence checkpoint):
+    the chunk of the float32 torch reference path against the exported graph in OpenVINO,
+    float32 (rounding only) and bf16 compute with the image stems in float32 (allowed: 1e-2 in
+    normalised units), over 16 recorded windows, each with its own start noise."""
+    eps, onnx_path = evidence_export
+    loaded = load_run(EVIDENCE_RUN)
+    policy = OnnxPolicy(onnx_path, threads=1, runtime=runtime)
+    assert policy.runtime == runtime and policy.sensors == loaded.sensors
+    assert policy.flow_steps == 10 and policy.window == loaded.window
+    ds = WindowDataset(find_episodes([eps]), sensors=loaded.sensors, config=loaded.window,
+                       stats=loaded.stats, cache_dir=tmp_path / "cache")  # fmt: skip
+    rows = [round(i * (len(ds) - 1) / 15) for i in range(16)]
+    batch = ds.batch(rows)
+    obs = {s: np.asarray(batch[s], np.float32) for s in loaded.sensors}
+    worst, got = 0.0, []
+    for i in range(len(rows)):
+        noise = policy.noise(3, i)
+        chunk, actions = policy.run({s: v[i : i + 1] for s, v in obs.items()}, noise)
+        with torch.no_grad():
+            want = loaded.policy.sample(
+                {s: torch.from_numpy(v[i : i + 1]) for s, v in obs.items()},
+                steps=10,
+                noise=torch.from_numpy(noise),
+                cached=False,
+            ).numpy()
+        worst = max(worst, float(np.abs(chunk - want).max()))
+        lo, hi = policy.action_min, policy.action_max
+        np.testing.assert_allclose(actions, minmax_unnormalize(chunk, lo, hi), rtol=1e-5, atol=1e-6)
+        got.append(chunk)
+    assert worst <= tol
+    assert np.abs(got[0] - got[-1]).max() > 1e-2  # the chunks depend on the observation
+
+
+def test_the_bf16_runtime_cuts_the_graph_at_the_image_stems_token_outputs(
+    trained: tuple[Path, Path, Path],
+) -> None:
+    import onnx
+
+    from mitas_data.evaluation.onnx_policy import F32_STEMS, _split
+
+    outputs = [o.name for o in onnx.load(str(trained[2])).graph.output]
+    assert outputs == ["chunk", "actions", "tokens.wrist", "tokens.gelsight", "tokens.evetac"]
+    stems, rest = _split(trained[2], list(F32_STEMS))
+    a, b = onnx.load(str(stems)).graph, onnx.load(str(rest)).graph
+    assert [i.name for i in a.input] == ["wrist", "gelsight"]
+    assert [o.name for o in a.output] == ["tokens.wrist", "tokens.gelsight"]
+    assert sorted(i.name for i in b.input) == sorted(
+        ["tokens.wrist", "tokens.gelsight", "evetac", "noise"]
+    )
+    assert not {"wrist", "gelsight"} & {n for node in b.node for n in node.input}
+
+
+def test_unknown_runtime_or_a_runtime_for_a_run_folder_is_refused(
+    trained: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from mitas_data.errors import ConfigError
+    from mitas_data.evaluation.planners import load_planner
+
+    _, run, onnx_path = trained
+    with pytest.raises(ConfigError, match="unknown runtime 'tvm'; one of onnxruntime"):
+        OnnxPolicy(onnx_path, runtime="tvm")
+    with pytest.raises(UsageError, match="exported policy"):
+        load_planner(run, runtime="openvino")
+    sim = tmp_path / "sim"
+    assert main(["eval", str(run), "--sim", "--runtime", "openvino", "-o", str(sim)]) == 2
+    assert "--runtime applies to an exported policy" in capsys.readouterr().err
+    argv = ["eval", str(onnx_path), "--sim", "--runtime", "tvm", "-o", str(sim)]
+    assert main(argv) == 2
+    assert "unknown runtime" in capsys.readouterr().err
+    assert not sim.exists()
+
+
 def test_exported_policy_runs_without_torch(
     trained: tuple[Path, Path, Path], tmp_path: Path
 ) -> None:
-    """The policy class and the whole `mitas eval policy.onnx --sim` path, torch unimportable."""
+    """The policy class (both runtimes) and the whole `mitas eval policy.onnx --sim` path,
+    torch unimportable."""
     _, _, onnx_path = trained
     code = f"""
 import sys
@@ -100,6 +195,8 @@ from mitas_data.sensors import INPUT_SHAPES
 p = OnnxPolicy({str(onnx_path)!r}, threads=1)
 obs = {{s: np.zeros(INPUT_SHAPES[s], np.float32) for s in p.sensors}}
 print(p.plan(obs, seed=0).shape)
+q = OnnxPolicy({str(onnx_path)!r}, threads=1, runtime="openvino-bf16")
+print(q.plan(obs, seed=0).shape)
 from mitas_cli.main import main
 code = main(["eval", {str(onnx_path)!r}, "--sim", "--episodes", "1", "--flow-steps", "4",
              "--threads", "1", "-o", {str(tmp_path / "sim")!r}])
@@ -107,7 +204,7 @@ sys.exit(code)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.splitlines()[0] == "(16, 4)"
+    assert out.stdout.splitlines()[:2] == ["(16, 4)", "(16, 4)"]
     assert json.loads((tmp_path / "sim" / "eval_sim.json").read_text())["episodes"] == 1
 
 
@@ -194,7 +291,7 @@ def test_graph_denormalises_a_constant_action_dimension_to_its_value() -> None:
     plan = UnrolledPlan(policy, steps=2, lo=torch.from_numpy(lo), hi=torch.from_numpy(hi))
     x0 = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
-        chunk, actions = plan(torch.rand(1, *INPUT_SHAPES["wrist"]), x0)
+        chunk, actions, *_ = plan(torch.rand(1, *INPUT_SHAPES["wrist"]), x0)
     np.testing.assert_allclose(
         actions.numpy(), minmax_unnormalize(chunk.numpy(), lo, hi), rtol=1e-6, atol=1e-9
     )
