@@ -2,9 +2,9 @@
 
 Entries are folders of ``.npy`` arrays keyed by the episode's content fingerprint and the
 parameters that shape them: ``ep-*`` (stream counts, sensor sizes, actions), ``img-*`` (one
-image stream decoded and resized, uint8, with publish times), ``ev-*`` (ON − OFF event counts of
-every control step's window, int8 when that is exact for the event scale, stored sparse:
-:class:`EventCounts`). Each is built in a
+image stream decoded and resized, uint8, RGB planar, with publish times), ``ev-*`` (ON − OFF
+event counts of every control step's window, int8 when that is exact for the event scale,
+stored sparse: :class:`EventCounts`). Each is built in a
 temporary folder and renamed into place, so two processes may build at once (one rename wins,
 the other's copy is dropped); the cache is trimmed to a byte bound, least recently used first,
 never removing an entry in use. Building reads the episode in bounded pieces.
@@ -152,9 +152,11 @@ def build_episode(d: Path, path: Path) -> None:
 
 
 def build_frames(d: Path, path: Path, stream: str, hw: tuple[int, int], count: int) -> None:
+    """One image stream decoded and resized to ``hw``: uint8 frames, RGB stored planar
+    (count, 3, h, w) as the model takes them, so a window is filled by plain copies."""
     rgb = stream != "evetac_frames"
     frames = open_memmap(
-        d / "frames.npy", mode="w+", dtype=np.uint8, shape=(count, *hw, 3) if rgb else (count, *hw)
+        d / "frames.npy", mode="w+", dtype=np.uint8, shape=(count, 3, *hw) if rgb else (count, *hw)
     )
     times = np.zeros(count, np.int64)
     n = 0
@@ -162,7 +164,8 @@ def build_frames(d: Path, path: Path, stream: str, hw: tuple[int, int], count: i
         for t, f in r.iter_images(stream):
             if n == count:
                 raise DataError("more frames than the index lists", path=path, stream=stream)
-            frames[n] = resize_frames(f[None], hw)[0]
+            one = resize_frames(f[None], hw)[0]
+            frames[n] = one.transpose(2, 0, 1) if rgb else one
             times[n] = t
             n += 1
     if n != count:
@@ -229,8 +232,9 @@ class EventCounts:
     def __init__(self, d: Path) -> None:
         self.shape: tuple[int, ...] = tuple(json.loads((d / "shape.json").read_text()))
         self._offsets = np.load(d / "offsets.npy")
-        self._index = np.load(d / "index.npy", mmap_mode="r")
-        self._value = np.load(d / "value.npy", mmap_mode="r")
+        # plain ndarray views of the maps: slicing an np.memmap costs a subclass object each time
+        self._index = np.asarray(np.load(d / "index.npy", mmap_mode="r"))
+        self._value = np.asarray(np.load(d / "value.npy", mmap_mode="r"))
         self.dtype = self._value.dtype
 
     def __len__(self) -> int:
@@ -238,14 +242,23 @@ class EventCounts:
 
     def __getitem__(self, rows: ArrayLike) -> NDArray[Any]:
         r = np.asarray(rows, np.int64)
-        flat = r.reshape(-1)
-        cells = int(np.prod(self.shape[1:]))
-        out = np.zeros((len(flat), cells), self.dtype)
+        out = np.empty((*r.shape, *self.shape[1:]), self.dtype)
+        self.read_into(r, out)
+        return out
+
+    def read_into(self, rows: ArrayLike, out: NDArray[Any]) -> None:
+        """Densify ``rows`` into ``out`` (shape ``(*rows.shape, *shape[1:])``, any numeric dtype,
+        C-contiguous): no intermediate array, so a batch fills its own buffer directly."""
+        flat = np.asarray(rows, np.int64).reshape(-1)
+        if not flat.size:
+            return
+        dst = out.reshape(len(flat), -1)  # a view: out is contiguous
+        dst[...] = 0
+        offsets = self._offsets
         for k, row in enumerate(flat.tolist()):
-            a, b = int(self._offsets[row]), int(self._offsets[row + 1])
+            a, b = int(offsets[row]), int(offsets[row + 1])
             if b > a:
-                out[k, self._index[a:b]] = self._value[a:b]
-        return out.reshape(*r.shape, *self.shape[1:])
+                dst[k, self._index[a:b]] = self._value[a:b]
 
 
 @dataclass(frozen=True, slots=True)
@@ -308,7 +321,7 @@ def prepare_episode(
             first_event = int(meta["first_event_ns"])
         else:
             count = int(streams[stream]["count"])
-            key = f"img-{fp}-{stream}-{hw[0]}x{hw[1]}-v{v}"
+            key = f"img-{fp}-{stream}-{hw[0]}x{hw[1]}-chw-v{v}"
             build = partial(build_frames, path=path, stream=stream, hw=hw, count=count)
             dirs[s] = cache.entry(key, build)
             times[s] = np.load(dirs[s] / "times.npy")

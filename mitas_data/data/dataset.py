@@ -210,12 +210,12 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         return sensor == "evetac" and self.config.evetac_source == "events"
 
     def _values(self, sensor: str, raw: NDArray[Any]) -> NDArray[np.float32]:
-        """Cached arrays → model-input values, channels last for RGB."""
+        """Cached arrays → model-input values, channels last for RGB (stored planar)."""
         if self._is_events(sensor):
             return counts_to_frames(raw, scale=self.config.event_scale)
         if sensor == "evetac":
             return event_frames_to_signed(raw)
-        return raw.astype(np.float32) / np.float32(255.0)
+        return raw.transpose(0, 2, 3, 1).astype(np.float32) / np.float32(255.0)
 
     # --- access ----------------------------------------------------------------------------------
 
@@ -237,7 +237,8 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         """A cache entry's array: event-count windows or memory-mapped uint8 frames."""
         if self._is_events(sensor):
             return EventCounts(entry)
-        return np.load(entry / "frames.npy", mmap_mode="r")
+        # a plain ndarray view of the map: indexing an np.memmap builds a subclass object each time
+        return np.asarray(np.load(entry / "frames.npy", mmap_mode="r"))
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         if not 0 <= int(i) < len(self):
@@ -284,31 +285,27 @@ class WindowDataset(torch.utils.data.Dataset[dict[str, Any]]):
         cfg, n_obs = self.config, self.config.n_obs
         for s in self.sensors:
             src = self._map(e, s)
-            if self._is_events(s):  # int8 counts [n_obs, bins, h, w] → clip(scale·count)
+            if isinstance(src, EventCounts):  # int8 counts [n_obs, bins, h, w] → clip(scale·count)
                 dst = out[s][j].reshape(n_obs, *src.shape[1:])
-                if compact:
-                    dst[...] = src[ep.history[r]]
-                    continue
-                np.multiply(src[ep.history[r]], np.float32(cfg.event_scale), out=dst)
-                np.clip(dst, np.float32(-0.5), np.float32(0.5), out=dst)
+                src.read_into(ep.history[r], dst)  # the counts, in dst's dtype
+                if not compact:
+                    np.multiply(dst, np.float32(cfg.event_scale), out=dst)
+                    np.clip(dst, np.float32(-0.5), np.float32(0.5), out=dst)
                 continue
-            sel = ep.sample_idx[s][r]  # [n_obs, n_frames]
-            frames = src[sel.reshape(-1)].reshape(*sel.shape, *src.shape[1:])
-            if s == "evetac":  # uint8 [n_obs, n, h, w], 127 = no event
-                dst = out[s][j].reshape(frames.shape)
-                if compact:
-                    dst[...] = frames
-                    continue
+            sel = ep.sample_idx[s][r].reshape(-1)  # [n_obs · n_frames] frame rows
+            # the window's frames in batch order: RGB [n_obs·n, 3, h, w] (stored planar) ->
+            # [n_obs, 3n, h, w] frame-major channels; Evetac frames [n_obs·n, h, w]
+            dst = out[s][j].reshape(len(sel), *src.shape[1:])
+            if compact:  # straight from the map into the batch ("clip": no buffered copy)
+                np.take(src, sel, axis=0, out=dst, mode="clip")
+                continue
+            frames = src[sel]
+            if s == "evetac":  # uint8, 127 = no event
                 np.subtract(frames, np.float32(EVENT_FRAME_NEUTRAL), out=dst)
                 np.multiply(dst, np.float32(1.0 / 255.0), out=dst)
                 np.clip(dst, np.float32(-0.5), np.float32(0.5), out=dst)
-            else:  # uint8 [n_obs, n, h, w, 3] → [n_obs, 3n, h, w], frame-major channels
-                n, h, w = frames.shape[1:4]
-                dst = out[s][j].reshape(n_obs, n, 3, h, w)
-                if compact:
-                    dst[...] = frames.transpose(0, 1, 4, 2, 3)
-                    continue
-                np.multiply(frames.transpose(0, 1, 4, 2, 3), np.float32(1.0 / 255.0), out=dst)
+            else:
+                np.multiply(frames, np.float32(1.0 / 255.0), out=dst)
         rows = ep.obs_action[r : r + 1]
         chunk, mask = action_chunks(ep.actions, horizon=cfg.horizon, indices=rows)
         out["action"][j] = minmax_normalize(chunk[0], self._lo, self._hi)
