@@ -211,6 +211,9 @@ def main() -> None:
         print(f"training consumes ({label}, batch {args.batch}, CPU): {train:8.1f} windows/s")
         print(f"loader_from_cache_vs_training: {warm / train:.1f}")
         print(f"loader_from_cache_compact_vs_training: {compact / train:.1f}")
+        # issue 18's target: >= 2,000 windows/s, V+G+E full size, 2 cores, from cache, in the
+        # form train() takes (compact; converted on the training device by to_model_inputs)
+        print(f"loader_compact_windows_per_s: {compact:.0f} (target >= 2000)")
 
 
 if __name__ == "__main__":

@@ -54,7 +54,7 @@ def evaluate(
         str | None,
         typer.Option(
             help="Runtime of an exported .onnx policy: onnxruntime (default, float32), "
-            "openvino, or openvino-bf16 (bfloat16 compute where the CPU has it; ~2x faster).",
+            "openvino, or openvino-bf16 (bfloat16 compute where the CPU has it; docs/deploy.md).",
             show_default=False,
         ),
     ] = None,
