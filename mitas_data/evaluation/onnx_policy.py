@@ -48,13 +48,20 @@ RUNTIMES = ("onnxruntime", "openvino", "openvino-bf16")
 RunFn = Callable[[dict[str, Any]], tuple[NDArray[np.float32], NDArray[np.float32]]]
 
 
-def _onnxruntime(path: Path, threads: int | None) -> tuple[RunFn, dict[str, str]]:
+def _runtime_module(name: str, path: Path) -> Any:
+    """Import a runtime (``onnxruntime``, ``openvino``); missing: an ExportError naming it."""
+    import importlib
+
     try:
-        import onnxruntime as ort
+        return importlib.import_module(name)
     except ImportError as err:  # pragma: no cover - depends on the install
         raise ExportError(
-            "onnxruntime is not installed", path=path, hint="pip install 'mitas[deploy]'"
+            f"{name} is not installed", path=path, hint="pip install 'mitas[deploy]'"
         ) from err
+
+
+def _onnxruntime(path: Path, threads: int | None) -> tuple[RunFn, dict[str, str]]:
+    ort = _runtime_module("onnxruntime", path)
     opts = ort.SessionOptions()
     if threads is not None:
         opts.intra_op_num_threads = threads
@@ -73,18 +80,13 @@ def _onnxruntime(path: Path, threads: int | None) -> tuple[RunFn, dict[str, str]
 
 #: sensors whose stems ``openvino-bf16`` keeps in float32: their grasp and pose signal is a
 #: small deviation on a large common image, which bfloat16's 8-bit mantissa rounds away
-#: (measured on a trained tiny V+G+E over recorded windows: the whole graph in bf16 moves the
-#: chunk by up to 5.6e-2, these two stems in float32 and the rest in bf16 by 4.9e-3)
+#: (measured on a trained tiny V+G+E over 32 recorded windows, K = 10: the whole graph in bf16
+#: moves the chunk by up to 5.1e-2, these two stems in float32 and the rest in bf16 by 6.1e-3)
 F32_STEMS = ("wrist", "gelsight")
 
 
 def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, dict[str, str]]:
-    try:
-        import openvino as ov
-    except ImportError as err:  # pragma: no cover - depends on the install
-        raise ExportError(
-            "openvino is not installed", path=path, hint="pip install 'mitas[deploy]'"
-        ) from err
+    ov = _runtime_module("openvino", path)
     core = ov.Core()
     try:
         model = core.read_model(str(path))

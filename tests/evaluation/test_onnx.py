@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -53,6 +54,16 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]
     return root / "eps", root / "run", root / "policy.onnx"
 
 
+def _torch_chunk(
+    loaded: Any, one: dict[str, np.ndarray], noise: np.ndarray, *, steps: int, cached: bool = True
+) -> np.ndarray:
+    """The torch policy's normalised chunk for one observation and start noise."""
+    with torch.no_grad():
+        obs = {s: torch.from_numpy(v) for s, v in one.items()}
+        chunk = loaded.policy.sample(obs, steps=steps, noise=torch.from_numpy(noise), cached=cached)
+    return np.asarray(chunk.numpy())
+
+
 def test_exported_graph_equals_the_policy_on_recorded_windows(
     trained: tuple[Path, Path, Path],
 ) -> None:
@@ -69,13 +80,9 @@ def test_exported_graph_equals_the_policy_on_recorded_windows(
     noise = policy.noise(7, 0)
     got = []
     for i in range(len(rows)):
-        chunk, actions = policy.run({s: v[i : i + 1] for s, v in obs.items()}, noise)
-        with torch.no_grad():
-            want = loaded.policy.sample(
-                {s: torch.from_numpy(v[i : i + 1]) for s, v in obs.items()},
-                steps=4,
-                noise=torch.from_numpy(noise),
-            ).numpy()
+        one = {s: v[i : i + 1] for s, v in obs.items()}
+        chunk, actions = policy.run(one, noise)
+        want = _torch_chunk(loaded, one, noise, steps=4)
         assert np.abs(chunk - want).max() < 1e-4
         lo, hi = policy.action_min, policy.action_max
         np.testing.assert_allclose(actions, minmax_unnormalize(chunk, lo, hi), rtol=1e-5, atol=1e-7)
@@ -125,14 +132,9 @@ def test_openvino_runs_the_same_file_within_its_tolerance_on_recorded_windows(
     worst, got = 0.0, []
     for i in range(len(rows)):
         noise = policy.noise(3, i)
-        chunk, actions = policy.run({s: v[i : i + 1] for s, v in obs.items()}, noise)
-        with torch.no_grad():
-            want = loaded.policy.sample(
-                {s: torch.from_numpy(v[i : i + 1]) for s, v in obs.items()},
-                steps=10,
-                noise=torch.from_numpy(noise),
-                cached=False,
-            ).numpy()
+        one = {s: v[i : i + 1] for s, v in obs.items()}
+        chunk, actions = policy.run(one, noise)
+        want = _torch_chunk(loaded, one, noise, steps=10, cached=False)
         worst = max(worst, float(np.abs(chunk - want).max()))
         lo, hi = policy.action_min, policy.action_max
         np.testing.assert_allclose(actions, minmax_unnormalize(chunk, lo, hi), rtol=1e-5, atol=1e-6)
