@@ -353,3 +353,21 @@ def test_event_windows_are_stored_sparse_and_index_like_a_dense_array(data: Path
     rows = np.array([[n - 1, 0], [0, 0]])
     np.testing.assert_array_equal(counts[rows], dense[rows])
     np.testing.assert_array_equal(counts[np.zeros(0, np.int64)], dense[:0])
+
+
+def test_event_counts_densify_into_a_used_buffer_of_any_dtype(data: Path, cache: Path):
+    """``EventCounts.read_into`` (what a batch fill uses) overwrites the whole destination,
+    zeros included, in the destination's dtype: a reused float32 buffer holds the counts."""
+    from mitas_data.data.cache import EventCounts
+
+    ds = WindowDataset(data, sensors="V+G+E", cache_dir=cache)
+    counts = EventCounts(ds._episodes[0].dirs["evetac"])
+    n = len(counts)
+    rows = np.array([n - 1, 0, n // 2])
+    want = counts[rows]
+    for dtype in (np.int8, np.float32):
+        out = np.full((len(rows), *counts.shape[1:]), 99, dtype)  # stale values everywhere
+        counts.read_into(rows, out)
+        np.testing.assert_array_equal(out, want.astype(dtype))
+    empty = np.full((0, *counts.shape[1:]), 5, np.int8)
+    counts.read_into(np.zeros(0, np.int64), empty)  # no rows: nothing to do, no error
