@@ -250,6 +250,8 @@ class EventCounts:
         """Densify ``rows`` into ``out`` (shape ``(*rows.shape, *shape[1:])``, any numeric dtype,
         C-contiguous): no intermediate array, so a batch fills its own buffer directly."""
         flat = np.asarray(rows, np.int64).reshape(-1)
+        if not out.flags.c_contiguous:  # a reshape would copy, and the counts would be lost
+            raise DataError("event counts are read into C-contiguous arrays only")
         if not flat.size:
             return
         dst = out.reshape(len(flat), -1)  # a view: out is contiguous

@@ -115,8 +115,8 @@ def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, di
     if not bf16 or not cut:
         if bf16:
             warnings.warn(
-                f"{path.name} has no per-sensor token outputs (exported by an older mitas): "
-                "running it in float32; export it again for bf16",
+                f"{path.name} has no image-stem token outputs (a baseline model, or exported "
+                "by an older mitas): running it in float32",
                 stacklevel=3,
             )
         whole = compile_(model, "f32")
@@ -128,14 +128,14 @@ def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, di
             return np.array(res[out_chunk], np.float32), np.array(res[out_actions], np.float32)
 
         return run, meta
-    stems, rest = _split(path, cut)
-    head_f32 = compile_(core.read_model(str(stems)), "f32")
-    tail_bf16 = compile_(core.read_model(str(rest)), "bf16")
-    for f in (stems, rest):
-        f.unlink()
-    stems.parent.rmdir()
-    r_stems, r_rest = head_f32.create_infer_request(), tail_bf16.create_infer_request()
-    token_outs = {f"tokens.{s}": head_f32.output(f"tokens.{s}") for s in cut}
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="mitas-ov-") as tmp:  # removed even on errors
+        stems, rest = _split(path, cut, Path(tmp))
+        stems_f32 = compile_(core.read_model(str(stems)), "f32")
+        tail_bf16 = compile_(core.read_model(str(rest)), "bf16")
+    r_stems, r_rest = stems_f32.create_infer_request(), tail_bf16.create_infer_request()
+    token_outs = {f"tokens.{s}": stems_f32.output(f"tokens.{s}") for s in cut}
     rest_inputs = {n for i in tail_bf16.inputs for n in i.get_names()}
     out_chunk, out_actions = tail_bf16.output("chunk"), tail_bf16.output("actions")
 
@@ -149,12 +149,10 @@ def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, di
     return run_split, meta
 
 
-def _split(path: Path, cut: list[str]) -> tuple[Path, Path]:
-    """``path``'s graph cut at the ``tokens.<sensor>`` outputs of ``cut``, as two temporary
-    files: the stems of ``cut`` (their inputs -> their tokens) and the rest (those tokens, the
-    other inputs -> chunk, actions)."""
-    import tempfile
-
+def _split(path: Path, cut: list[str], folder: Path) -> tuple[Path, Path]:
+    """``path``'s graph cut at the ``tokens.<sensor>`` outputs of ``cut``, as two files in
+    ``folder``: the stems of ``cut`` (their inputs -> their tokens) and the rest (those tokens,
+    the other inputs -> chunk, actions)."""
     import onnx
     from onnx.utils import Extractor
 
@@ -162,7 +160,6 @@ def _split(path: Path, cut: list[str]) -> tuple[Path, Path]:
     tokens = [f"tokens.{s}" for s in cut]
     others = [i.name for i in model.graph.input if i.name not in cut]
     ex = Extractor(model)
-    folder = Path(tempfile.mkdtemp(prefix="mitas-ov-"))
     stems, rest = folder / "stems.onnx", folder / "rest.onnx"
     onnx.save(ex.extract_model(list(cut), tokens), str(stems))
     onnx.save(ex.extract_model(tokens + others, ["chunk", "actions"]), str(rest))

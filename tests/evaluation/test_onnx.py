@@ -144,7 +144,7 @@ def test_openvino_runs_the_same_file_within_its_tolerance_on_recorded_windows(
 
 
 def test_the_bf16_runtime_cuts_the_graph_at_the_image_stems_token_outputs(
-    trained: tuple[Path, Path, Path],
+    trained: tuple[Path, Path, Path], tmp_path: Path
 ) -> None:
     import onnx
 
@@ -152,7 +152,7 @@ def test_the_bf16_runtime_cuts_the_graph_at_the_image_stems_token_outputs(
 
     outputs = [o.name for o in onnx.load(str(trained[2])).graph.output]
     assert outputs == ["chunk", "actions", "tokens.wrist", "tokens.gelsight", "tokens.evetac"]
-    stems, rest = _split(trained[2], list(F32_STEMS))
+    stems, rest = _split(trained[2], list(F32_STEMS), tmp_path)
     a, b = onnx.load(str(stems)).graph, onnx.load(str(rest)).graph
     assert [i.name for i in a.input] == ["wrist", "gelsight"]
     assert [o.name for o in a.output] == ["tokens.wrist", "tokens.gelsight"]
