@@ -80,11 +80,18 @@ def _policy(model: str, sensors: str, cotrain: bool, device: torch.device) -> Mi
     return policy.eval().to(device)
 
 
+#: seconds of rest before each timed call (see ``_times``)
+PAUSE_S = 0.05
+
+
 def _times(
     fns: list[Callable[[], object]], runs: int, warmup: int, sync: Callable[[], None]
 ) -> list[tuple[list[float], list[float]]]:
     """Per function, sorted wall-clock and process-CPU milliseconds of ``runs`` calls; the
-    functions' calls are interleaved so that they all meet the same machine load."""
+    functions' calls are interleaved so that they all meet the same machine load, with a pause
+    of ``PAUSE_S`` before each timed call: a runtime's worker threads spin-wait for a while
+    after their call (ONNX Runtime's, OpenMP's), and without the pause they would take the
+    cores from the next function's call."""
     for _ in range(warmup):
         for fn in fns:
             fn()
@@ -92,6 +99,7 @@ def _times(
     out: list[tuple[list[float], list[float]]] = [([], []) for _ in fns]
     for _ in range(runs):
         for fn, (wall, cpu) in zip(fns, out, strict=True):
+            time.sleep(PAUSE_S)
             t0, c0 = time.perf_counter(), time.process_time()
             fn()
             sync()
