@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 from mitas_data.errors import ConfigError, ExportError, OutputExistsError, UsageError
-from mitas_data.evaluation.onnx_policy import ONNX_FORMAT, OnnxPolicy
+from mitas_data.evaluation.onnx_policy import ONNX_FORMAT, OnnxPolicy, token_output
 from mitas_data.evaluation.runs import LoadedRun, load_run
 from mitas_data.model.encoder import MitasEncoder
 from mitas_data.model.flow import euler_times
@@ -57,11 +57,6 @@ from mitas_data.model.policy import MitasPolicy
 from mitas_data.sensors import INPUT_SHAPES
 
 OPSET = 17
-
-
-def token_output(sensor: str) -> str:
-    """Name of the graph output holding ``sensor``'s tokens before fusion (MiTaS encoders)."""
-    return f"tokens.{sensor}"
 
 
 class UnrolledPlan(nn.Module):
@@ -75,6 +70,8 @@ class UnrolledPlan(nn.Module):
         super().__init__()
         self.policy = policy
         self.sensors = policy.config.sensors
+        #: sensors whose tokens are graph outputs too (``tokens.<sensor>``): MiTaS encoders only
+        self.token_sensors = self.sensors if isinstance(policy.encoder, MitasEncoder) else ()
         self.steps = steps
         self.register_buffer("times", euler_times(steps))
         self.register_buffer("lo", lo)
@@ -86,7 +83,7 @@ class UnrolledPlan(nn.Module):
         encoder = self.policy.encoder
         tokens: list[Tensor] = []
         if isinstance(encoder, MitasEncoder):  # per-sensor tokens as outputs (cut points)
-            tokens = [encoder.stem_tokens(obs, s) for s in self.sensors]  # each (B, n_s, D)
+            tokens = [encoder.stem_tokens(obs, s) for s in self.token_sensors]  # (B, n_s, D)
             cond = encoder.fuse(tokens)  # (B, N, D)
         else:
             cond = encoder(obs, self.sensors)
@@ -201,12 +198,7 @@ def export_policy(
             (*example, noise),
             str(path),
             input_names=names,
-            output_names=["chunk", "actions"]
-            + (
-                [token_output(s) for s in plan.sensors]
-                if isinstance(policy.encoder, MitasEncoder)
-                else []
-            ),
+            output_names=["chunk", "actions", *map(token_output, plan.token_sensors)],
             opset_version=OPSET,
             dynamo=False,
         )

@@ -44,6 +44,12 @@ ONNX_FORMAT = 1
 #: the runtimes an exported policy runs in (see the module docstring)
 RUNTIMES = ("onnxruntime", "openvino", "openvino-bf16")
 
+
+def token_output(sensor: str) -> str:
+    """Name of the graph output holding ``sensor``'s tokens before fusion (MiTaS encoders)."""
+    return f"tokens.{sensor}"
+
+
 #: one call of a loaded graph: input name -> array  ->  (chunk, actions)
 RunFn = Callable[[dict[str, Any]], tuple[NDArray[np.float32], NDArray[np.float32]]]
 
@@ -96,7 +102,7 @@ def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, di
     framework: dict[str, Any] = dict(rt["framework"]) if "framework" in rt else {}
     meta = {k: v.astype(str) for k, v in framework.items()}
     outputs = {name for o in model.outputs for name in o.get_names()}
-    cut = [s for s in F32_STEMS if f"tokens.{s}" in outputs]
+    cut = [s for s in F32_STEMS if token_output(s) in outputs]
 
     def compile_(m: Any, precision: str) -> Any:
         config: dict[str, Any] = {
@@ -135,7 +141,7 @@ def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, di
         stems_f32 = compile_(core.read_model(str(stems)), "f32")
         tail_bf16 = compile_(core.read_model(str(rest)), "bf16")
     r_stems, r_rest = stems_f32.create_infer_request(), tail_bf16.create_infer_request()
-    token_outs = {f"tokens.{s}": stems_f32.output(f"tokens.{s}") for s in cut}
+    token_outs = {token_output(s): stems_f32.output(token_output(s)) for s in cut}
     rest_inputs = {n for i in tail_bf16.inputs for n in i.get_names()}
     out_chunk, out_actions = tail_bf16.output("chunk"), tail_bf16.output("actions")
 
@@ -157,7 +163,7 @@ def _split(path: Path, cut: list[str], folder: Path) -> tuple[Path, Path]:
     from onnx.utils import Extractor
 
     model = onnx.shape_inference.infer_shapes(onnx.load(str(path)))
-    tokens = [f"tokens.{s}" for s in cut]
+    tokens = [token_output(s) for s in cut]
     others = [i.name for i in model.graph.input if i.name not in cut]
     ex = Extractor(model)
     stems, rest = folder / "stems.onnx", folder / "rest.onnx"
