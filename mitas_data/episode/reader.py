@@ -462,14 +462,14 @@ class EpisodeReader:
                 others.extend(self._scan_packets(buf, offsets[part]))
         nbytes = sum(int((e - s).sum()) for _, s, e in spans)
         events = np.empty(nbytes // EVENT_DTYPE.itemsize, EVENT_DTYPE)
-        out = events.view(np.uint8)
+        # memoryview slices: about half the per-packet cost of ndarray slicing (~0.3 µs)
+        out = memoryview(events.view(np.uint8))
         firsts = []  # index of each packet's first event
         k = 0
         for buf, starts, ends in spans:
-            src = np.frombuffer(buf, np.uint8)
             for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True):
                 firsts.append(k)
-                out[k : k + e0 - s0] = src[s0:e0]
+                out[k : k + e0 - s0] = buf[s0:e0]
                 k += e0 - s0
         t = events["t"]
         # Events are sorted within a packet (a format rule that validate checks), so the
