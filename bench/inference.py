@@ -21,10 +21,11 @@ Run: ``PYTHONPATH=. .venv/bin/python bench/inference.py [--runs N] [--threads T]
 (``--only "vit V"`` times MiTaS V+G+E and that one variant).
 The last line is ``speedup_vs_naive: R`` for MiTaS V+G+E on the CPU (targets on a 2-core CPU:
 p50 <= 130 ms and R >= 1.5); before it, ``p50_ms_vge: X``: the V+G+E plan as deployed by
-``mitas export onnx`` and run by OpenVINO with bfloat16 compute (``mitas eval policy.onnx
---runtime openvino-bf16``), timed beside the same graph in ONNX Runtime (float32) and the torch
-fast path (skip with ``--no-onnx``; ``--deployed-only`` times these alone), each with its max
-|difference| from the float32 reference over 16 recorded windows (allowed: 1e-2).
+``mitas export onnx``, the faster of OpenVINO with bfloat16 compute (``mitas eval policy.onnx
+--runtime openvino-bf16``; float32 where the CPU has no native bf16, which the bench says) and
+the same graph in ONNX Runtime (float32), timed beside the torch fast path (skip with
+``--no-onnx``; ``--deployed-only`` times these alone), each with its max |difference| from the
+float32 reference over 16 recorded windows (allowed: 1e-2).
 """
 
 from __future__ import annotations
@@ -202,10 +203,12 @@ def bench(
 
 def deployed(runs: int, warmup: int, steps: int, threads: int) -> dict[str, object]:
     """MiTaS V+G+E as deployed by ``mitas export onnx``: the one graph in ONNX Runtime (float32)
-    and in OpenVINO with bfloat16 compute (``--runtime openvino-bf16``), ``threads`` threads each,
-    against the torch fast path, calls interleaved. Accuracy: max |chunk difference| against the
-    torch float32 reference path (normalised units) over 16 windows of 2 recorded sim episodes,
-    with the same start noise. ``p50_ms_vge`` is the OpenVINO bf16 plan's p50."""
+    and in OpenVINO with bfloat16 compute (``--runtime openvino-bf16``; float32 on a CPU without
+    native bf16, ``openvino_bf16_native``), ``threads`` threads each, against the torch fast
+    path, calls interleaved. Accuracy: max |chunk difference| against the torch float32
+    reference path (normalised units) over 16 windows of 2 recorded sim episodes, with the same
+    start noise.
+    ``p50_ms_vge`` is the faster deployed plan's p50 (``p50_ms_vge_path``)."""
     import tempfile
 
     import numpy as np
@@ -272,9 +275,29 @@ def deployed(runs: int, warmup: int, steps: int, threads: int) -> dict[str, obje
         "openvino_bf16_cpu_p50_ms": round(_pct(ovb_cpu, 0.5), 2),
         "openvino_bf16_vs_onnx": round(_pct(ort, 0.5) / _pct(ovb, 0.5), 3),
         "openvino_bf16_max_abs_diff": max(diffs["openvino-bf16"]),
+        "openvino_bf16_native": ov_g.bf16,
+        "cpu": _cpu_name(),
         "windows": len(rows),
-        "p50_ms_vge": round(_pct(ovb, 0.5), 2),
+        # the faster deployed path (both within the 1e-2 tolerance, asserted by the tests)
+        "p50_ms_vge": round(min(_pct(ovb, 0.5), _pct(ort, 0.5)), 2),
+        "p50_ms_vge_path": "openvino-bf16" if _pct(ovb, 0.5) <= _pct(ort, 0.5) else "onnxruntime",
     }
+
+
+def _cpu_name() -> str:
+    """The CPU's model name and its vector extensions that matter here (Linux; else '?')."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "?"
+    name = next(
+        (ln.split(":", 1)[1].strip() for ln in info.splitlines() if "model name" in ln), "?"
+    )
+    flags = next(
+        (ln.split(":", 1)[1].split() for ln in info.splitlines() if ln.startswith("flags")), []
+    )
+    ext = [f for f in ("avx2", "avx512f", "avx512_bf16", "avx512_vnni", "amx_bf16") if f in flags]
+    return f"{name} ({', '.join(ext) or 'no AVX2'})"
 
 
 def _print_row(r: dict[str, object]) -> None:
@@ -314,7 +337,8 @@ def main() -> int:
     if args.deployed_only:
         onnx = deployed(args.runs, args.warmup, args.steps, args.threads)
         print(
-            f"threads {args.threads} of {os.cpu_count()} CPUs; load average {load0:.2f} before, "
+            f"{onnx['cpu']}: threads {args.threads} of {os.cpu_count()} CPUs; load average "
+            f"{load0:.2f} before, "
             f"{os.getloadavg()[0]:.2f} after; sgemm {gflops0:.0f} GFLOPS before, "
             f"{sgemm_gflops():.0f} after"
         )
@@ -384,10 +408,12 @@ def main() -> int:
             f"over {onnx['windows']} recorded windows"
         )
         print(
-            "mitas V+G+E deployed in OpenVINO, bf16 compute (--runtime openvino-bf16), p50 / p95 "
-            f"ms: {onnx['openvino_bf16_p50_ms']:.1f} / {onnx['openvino_bf16_p95_ms']:.1f} "
-            f"(x{onnx['openvino_bf16_vs_onnx']:.2f} ONNX Runtime float32); max |diff| "
-            f"{onnx['openvino_bf16_max_abs_diff']:.1e} over {onnx['windows']} recorded windows"
+            "mitas V+G+E deployed in OpenVINO, --runtime openvino-bf16 ("
+            + ("bf16" if onnx["openvino_bf16_native"] else "float32: no native bf16 here")
+            + f"), p50 / p95 ms: {onnx['openvino_bf16_p50_ms']:.1f} / "
+            f"{onnx['openvino_bf16_p95_ms']:.1f} (x{onnx['openvino_bf16_vs_onnx']:.2f} ONNX "
+            f"Runtime float32); max |diff| {onnx['openvino_bf16_max_abs_diff']:.1e} over "
+            f"{onnx['windows']} recorded windows"
         )
     print(f"load average after: {load1:.2f}; sgemm {gflops1:.0f} GFLOPS")
     print(f"mitas_vge_cpu_p50_ms: {target['p50_ms']}")

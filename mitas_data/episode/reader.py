@@ -463,7 +463,7 @@ class EpisodeReader:
         nbytes = sum(int((e - s).sum()) for _, s, e in spans)
         events = np.empty(nbytes // EVENT_DTYPE.itemsize, EVENT_DTYPE)
         # memoryview slices: about half the per-packet cost of ndarray slicing (~0.3 µs)
-        out = memoryview(events.view(np.uint8))
+        out = events.view(np.uint8).data
         firsts = []  # index of each packet's first event
         k = 0
         for buf, starts, ends in spans:

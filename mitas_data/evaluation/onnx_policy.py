@@ -15,7 +15,8 @@ Runtimes (:data:`RUNTIMES`), all reading the same file:
 * ``onnxruntime`` (default): float32, equal to the PyTorch reference within float rounding;
 * ``openvino``: OpenVINO's CPU plugin in float32 (same accuracy);
 * ``openvino-bf16``: OpenVINO computing convolutions and matrix products in bfloat16 where the
-  CPU has native bf16 instructions (AVX-512 BF16 or AMX; elsewhere it runs float32), except the
+  CPU has native bf16 instructions (AVX-512 BF16 or AMX; elsewhere it warns and runs float32:
+  :func:`native_bf16`, :attr:`OnnxPolicy.bf16`), except the
   wrist and GelSight stems (:data:`F32_STEMS`), which run in float32 up to the graph's
   ``tokens.<sensor>`` outputs: the graph is cut there into two compiled models. Measured on the
   2-core development CPU (AVX-512 BF16): paper-size V+G+E, K = 10, faster than ONNX Runtime
@@ -54,7 +55,7 @@ def token_output(sensor: str) -> str:
 RunFn = Callable[[dict[str, Any]], tuple[NDArray[np.float32], NDArray[np.float32]]]
 
 
-def _runtime_module(name: str, path: Path) -> Any:
+def _runtime_module(name: str, path: Path | None = None) -> Any:
     """Import a runtime (``onnxruntime``, ``openvino``); missing: an ExportError naming it."""
     import importlib
 
@@ -91,7 +92,15 @@ def _onnxruntime(path: Path, threads: int | None) -> tuple[RunFn, dict[str, str]
 F32_STEMS = ("wrist", "gelsight")
 
 
-def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, dict[str, str]]:
+def native_bf16(core: Any = None) -> bool:
+    """Whether OpenVINO's CPU plugin computes bfloat16 natively on this CPU (AVX-512 BF16 or
+    AMX); without it ``openvino-bf16`` runs float32. ``core``: an ``openvino.Core`` to ask."""
+    if core is None:
+        core = _runtime_module("openvino").Core()
+    return "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+
+
+def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, dict[str, str], bool]:
     ov = _runtime_module("openvino", path)
     core = ov.Core()
     try:
@@ -118,13 +127,22 @@ def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, di
             msg = str(err).splitlines()[0]
             raise ExportError(f"OpenVINO cannot compile it: {msg}", path=path) from err
 
-    if not bf16 or not cut:
-        if bf16:
-            warnings.warn(
-                f"{path.name} has no image-stem token outputs (a baseline model, or exported "
-                "by an older mitas): running it in float32",
-                stacklevel=3,
-            )
+    if bf16 and not native_bf16(core):
+        warnings.warn(
+            "this CPU has no native bfloat16 (OpenVINO's CPU capabilities: "
+            f"{', '.join(core.get_property('CPU', 'OPTIMIZATION_CAPABILITIES'))}): running "
+            f"{path.name} in float32",
+            stacklevel=3,
+        )
+        bf16 = False
+    elif bf16 and not cut:
+        warnings.warn(
+            f"{path.name} has no image-stem token outputs (a baseline model, or exported "
+            "by an older mitas): running it in float32",
+            stacklevel=3,
+        )
+        bf16 = False
+    if not bf16:
         whole = compile_(model, "f32")
         request = whole.create_infer_request()
         out_chunk, out_actions = whole.output("chunk"), whole.output("actions")
@@ -133,7 +151,7 @@ def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, di
             res = request.infer(feeds)
             return np.array(res[out_chunk], np.float32), np.array(res[out_actions], np.float32)
 
-        return run, meta
+        return run, meta, False
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="mitas-ov-") as tmp:  # removed even on errors
@@ -152,7 +170,7 @@ def _openvino(path: Path, threads: int | None, *, bf16: bool) -> tuple[RunFn, di
         out = r_rest.infer(tail)
         return np.array(out[out_chunk], np.float32), np.array(out[out_actions], np.float32)
 
-    return run_split, meta
+    return run_split, meta, True
 
 
 def _split(path: Path, cut: list[str], folder: Path) -> tuple[Path, Path]:
@@ -188,10 +206,15 @@ class OnnxPolicy:
         self.runtime = runtime
         if not self.path.is_file():
             raise ExportError("no such exported policy", path=self.path)
+        #: whether bfloat16 compute is in use (``openvino-bf16`` on a CPU that has it natively,
+        #: for a file with image-stem token outputs); otherwise every product is float32
+        self.bf16 = False
         if runtime == "onnxruntime":
             self._run, meta = _onnxruntime(self.path, threads)
         else:
-            self._run, meta = _openvino(self.path, threads, bf16=runtime == "openvino-bf16")
+            self._run, meta, self.bf16 = _openvino(
+                self.path, threads, bf16=runtime == "openvino-bf16"
+            )
         if "mitas.format" not in meta:
             raise ExportError("not a policy exported by mitas (no mitas metadata)", path=path)
         if int(meta["mitas.format"]) > ONNX_FORMAT:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -119,9 +120,18 @@ def test_openvino_runs_the_same_file_within_its_tolerance_on_recorded_windows(
     the chunk of the float32 torch reference path against the exported graph in OpenVINO,
     float32 (rounding only) and bf16 compute with the image stems in float32 (allowed: 1e-2 in
     normalised units), over 16 recorded windows, each with its own start noise."""
+    from mitas_data.evaluation.onnx_policy import native_bf16
+
     eps, onnx_path = evidence_export
     loaded = load_run(EVIDENCE_RUN)
-    policy = OnnxPolicy(onnx_path, threads=1, runtime=runtime)
+    bf16 = runtime == "openvino-bf16" and native_bf16()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        policy = OnnxPolicy(onnx_path, threads=1, runtime=runtime)
+    # bf16 is used where the CPU computes it natively; elsewhere a warning says float32 runs
+    assert policy.bf16 == bf16
+    fallback = runtime == "openvino-bf16" and not bf16
+    assert any("no native bfloat16" in str(w.message) for w in caught) == fallback
     assert policy.runtime == runtime and policy.sensors == loaded.sensors
     assert policy.flow_steps == 10 and policy.window == loaded.window
     ds = WindowDataset(find_episodes([eps]), sensors=loaded.sensors, config=loaded.window,
@@ -275,7 +285,8 @@ def test_cli_export_and_eval_of_an_exported_policy(
     eps, run, _ = trained
     out = tmp_path / "cli.onnx"
     assert main(["export", "onnx", str(run), "-o", str(out), "--flow-steps", "2"]) == 0
-    assert "V+G+E, K = 2" in capsys.readouterr().out
+    # the console wraps long lines (a long tmp path): compare with whitespace collapsed
+    assert "V+G+E, K = 2" in " ".join(capsys.readouterr().out.split())
     assert OnnxPolicy(out).flow_steps == 2
     assert main(["export", "onnx", str(run), "-o", str(out)]) == 2  # exists
     assert main(["eval", str(out), "--data", str(eps)]) == 2
