@@ -90,6 +90,7 @@ class UnrolledPlan(nn.Module):
         x = self.policy.head.integrate(x, cond, self.times)  # K Euler steps, (B, H, d_a)
         if self.policy.prior is not None:
             x = x + self.policy.prior(cond, self.sensors)
+        x = self.policy.decode_chunk(x)  # ModelConfig.action_power's inverse (or identity)
         actions = (x + 1.0) * 0.5 * self.span + self.lo
         return (x, actions, *tokens)
 

@@ -73,6 +73,12 @@ class ModelConfig:
     #: residual, mu regressed by MSE from the pooled tokens (False: the paper's plain flow head)
     mean_prior: bool = False
     prior_weight: float = 1.0  # weight of the prior's MSE beside the flow-matching loss
+    #: the head models the companded chunk sign(a) |a|^action_power of the normalised chunk a,
+    #: and ``sample`` returns the inverse (``mitas_data.model.flow.compand``). Below 1 it widens
+    #: the small actions near the middle of [-1, 1] (fine motions near contact), so that a given
+    #: error of the model costs fewer millimetres there (0.5: an error e at 0 becomes e^2);
+    #: 1 = the chunk as it is (the paper)
+    action_power: float = 1.0
 
     # --- Sparsh-X / ViT baselines ----------------------------------------------------------
     sparsh_uni_depth: int = 8  # unimodal layers per modality
@@ -99,6 +105,8 @@ class ModelConfig:
             raise ConfigError("must be in (0, 1]", field="centre_momentum")
         if self.prior_weight < 0:
             raise ConfigError("must be >= 0", field="prior_weight")
+        if not 0.0 < self.action_power <= 1.0:
+            raise ConfigError(f"must be in (0, 1], got {self.action_power}", field="action_power")
         if self.mlp_ratio <= 0:
             raise ConfigError("must be > 0", field="mlp_ratio")
         if self.fusion_depth < 0 or self.extra_tokens < 0:

@@ -4,6 +4,8 @@ Training (paper Sec. "Flow-matching training and inference"): x0 ~ N(0, I), x1 =
 chunk, t ~ U(0, 1), x_t = t * x1 + (1 - t) * x0, target u = x1 - x0; the loss is the squared error
 of the predicted velocity averaged over the real (unpadded) horizon steps and action dimensions.
 Inference: K explicit Euler steps x <- x + v(x, k/K) / K, k = 0..K-1, from x0 ~ N(0, I).
+With ``ModelConfig.action_power`` p < 1, x1 is the companded chunk ``compand(a, p)`` and a sample
+is mapped back by ``compand(x, 1 / p)``.
 """
 
 from __future__ import annotations
@@ -34,6 +36,13 @@ def masked_mse(pred: Tensor, target: Tensor, mask: Tensor | None) -> Tensor:
     m = mask.to(err.dtype).unsqueeze(-1)
     denom = m.sum() * pred.shape[-1]
     return (err * m).sum() / denom.clamp_min(1.0)
+
+
+def compand(a: Tensor, power: float) -> Tensor:
+    """sign(a) |a|^power, elementwise; its inverse is ``compand(y, 1 / power)`` (power 1: a)."""
+    if power == 1.0:
+        return a
+    return torch.sign(a) * a.abs().pow(power)
 
 
 def euler_times(steps: int, *, device: torch.device | None = None) -> Tensor:

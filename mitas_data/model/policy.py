@@ -17,6 +17,10 @@ Mean prior (``config.mean_prior``, :mod:`mitas_data.model.prior`): the chunk is 
 ``loss`` adds the prior's masked MSE (``config.prior_weight``) to the flow-matching loss of the
 residual ``r = x1 - mu(C)`` (``mu`` detached there), and ``sample`` adds ``mu(C)`` to the
 integrated residual.
+
+Action companding (``config.action_power`` p < 1): the head and the prior model
+``x1 = sign(a) |a|^p`` of the normalised chunk ``a``; ``sample`` returns ``decode_chunk(x)``,
+the normalised chunk again.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from mitas_data.model.baselines import SparshEncoder, VitEncoder
 from mitas_data.model.config import ModelConfig, with_sensors
 from mitas_data.model.dit import DiTHead
 from mitas_data.model.encoder import MitasEncoder
-from mitas_data.model.flow import euler_integrate, euler_times, flow_pair, masked_mse
+from mitas_data.model.flow import compand, euler_integrate, euler_times, flow_pair, masked_mse
 from mitas_data.model.prior import MeanPrior
 
 
@@ -169,6 +173,7 @@ class MitasPolicy(nn.Module):
                 f"expected (B, {cfg.horizon}, {cfg.action_dim})",
                 stream="action",
             )
+        x1 = compand(x1, cfg.action_power)  # the chunk the head models (config.action_power)
         b = x1.shape[0]
         dev = x1.device
         gdev = generator.device if generator is not None else dev  # a CPU generator draws on CPU
@@ -292,12 +297,18 @@ class MitasPolicy(nn.Module):
         actions = euler_integrate(velocity, x0, steps)
         if self.prior is not None:
             actions = actions + self.prior(cond, sensors)
+        actions = self.decode_chunk(actions)
         if capture_at is None:
             return actions, None
         weights = torch.stack([torch.stack(layers) for layers in captured])
         return actions, AttentionCapture(
             weights, capture_at, self.encoder.token_modalities(sensors)
         )
+
+    def decode_chunk(self, x: Tensor) -> Tensor:
+        """The normalised chunk from what the head models (inverse of ``config.action_power``'s
+        companding; the identity at power 1)."""
+        return compand(x, 1.0 / self.config.action_power)
 
     # --- deployment ------------------------------------------------------------------------
     def deployed(self) -> MitasPolicy:

@@ -309,3 +309,37 @@ def test_graph_denormalises_a_constant_action_dimension_to_its_value() -> None:
         actions.numpy(), minmax_unnormalize(chunk.numpy(), lo, hi), rtol=1e-6, atol=1e-9
     )
     assert np.all(actions.numpy()[..., 1] == lo[1])
+
+
+def test_exported_graph_maps_a_companded_chunk_back(tmp_path: Path) -> None:
+    """ModelConfig.action_power < 1: the graph ends with the inverse companding, as
+    ``MitasPolicy.sample`` does (ONNX Runtime against torch, the same start noise)."""
+    from dataclasses import replace
+
+    from mitas_data.data.windows import WindowConfig
+    from mitas_data.evaluation.onnx_export import export_policy
+    from mitas_data.model import build_model, preset
+    from mitas_data.sensors import INPUT_SHAPES
+    from tests.model.conftest import perturb_zero_init
+
+    policy = build_model(replace(preset("tiny", sensors="V"), action_power=0.5)).eval()
+    perturb_zero_init(policy, seed=1)
+    lo, hi = -np.ones(4, np.float32), np.ones(4, np.float32)
+    meta = {"mitas.window": json.dumps(WindowConfig().to_dict())}
+    path = tmp_path / "p.onnx"
+    export_policy(policy, path, flow_steps=3, action_min=lo, action_max=hi, meta=meta)
+    graph = OnnxPolicy(path)
+    obs = {"wrist": np.random.default_rng(0).random((1, *INPUT_SHAPES["wrist"]), np.float32)}
+    x0 = graph.noise(0)
+    with torch.no_grad():
+        want = policy.sample(
+            {"wrist": torch.from_numpy(obs["wrist"])}, steps=3, noise=torch.from_numpy(x0)
+        ).numpy()
+        plain = build_model(replace(policy.config, action_power=1.0)).eval()
+        plain.load_state_dict(policy.state_dict())
+        raw = plain.sample(
+            {"wrist": torch.from_numpy(obs["wrist"])}, steps=3, noise=torch.from_numpy(x0)
+        ).numpy()
+    np.testing.assert_allclose(graph.chunk(obs, x0), want, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(want, np.sign(raw) * raw**2, atol=1e-5, rtol=0)
+    assert np.abs(want - raw).max() > 1e-3  # the companding is not the identity here

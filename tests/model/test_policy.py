@@ -368,3 +368,38 @@ def test_cotrained_mean_prior_trains_the_evetac_readout_and_the_others() -> None
     for sensor in ("wrist", "gelsight", "evetac"):
         grad = policy.prior.readouts[sensor].weight.grad
         assert grad is not None and grad.abs().sum() > 0, sensor
+
+
+def test_action_power_companding_round_trips_and_widens_small_actions() -> None:
+    from mitas_data.model.flow import compand
+
+    a = torch.linspace(-1, 1, 41)
+    torch.testing.assert_close(compand(compand(a, 0.5), 2.0), a, atol=1e-6, rtol=0)
+    assert torch.equal(compand(a, 1.0), a)
+    # a small action takes more of [-1, 1]; the ends and the sign stay
+    assert compand(torch.tensor([0.04, -0.04, 1.0]), 0.5).tolist() == pytest.approx([0.2, -0.2, 1])
+    with pytest.raises(ConfigError, match="action_power"):
+        replace(preset("tiny"), action_power=1.5)
+
+
+def test_action_power_policy_models_the_companded_chunk() -> None:
+    """With action_power 0.5 the loss is the power-1 policy's loss on the companded chunk (same
+    weights), and a sample is the power-1 sample mapped back, in both sampling paths."""
+    from mitas_data.model.flow import compand
+
+    plain = _prior_policy()
+    perturb_zero_init(plain, seed=5)
+    sq = build_model(replace(plain.config, action_power=0.5))
+    sq.load_state_dict(plain.state_dict())
+    batch = make_batch(3, seed=6)
+    g = torch.Generator().manual_seed(2)
+    x0, t = torch.randn(3, 16, 4, generator=g), torch.rand(3, generator=g)
+    with torch.no_grad():
+        got = sq.loss(batch, noise=x0, t=t)
+        want = plain.loss({**batch, "action": compand(batch["action"], 0.5)}, noise=x0, t=t)
+        torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-6)
+        assert not torch.allclose(got, plain.loss(batch, noise=x0, t=t))
+        for cached in (True, False):
+            s = sq.sample(batch, steps=3, noise=x0, cached=cached)
+            p = plain.sample(batch, steps=3, noise=x0, cached=cached)
+            torch.testing.assert_close(s, compand(p, 2.0), atol=1e-5, rtol=1e-5)
