@@ -15,12 +15,14 @@ Figures:
 - reader, lossless streams (gelsight, evetac_frames, evetac): decoded MB/s against
   ``np.fromfile`` of a flat binary file holding exactly the decoded bytes, in the same run.
   The target (≥ 0.5 of the reference) is for the streams stored uncompressed (gelsight and
-  evetac; ``evetac_frames`` is lz4 by default): ``read_vs_raw`` is the worst of them.
+  evetac; ``evetac_frames`` is lz4 by default): ``read_vs_raw`` is the worst of them; the raw
+  Evetac events have their own target (≥ 0.8, ``evetac_read_vs_raw``).
 - reader, JPEG stream: decoded frames/s, × real time, and vs ``cv2.imdecode`` of the same bytes.
 - a breakdown of where write and read time goes (per second of data), to locate a missed target.
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/episode_io.py [--duration S] [--repeat N] [--json]``.
-The last lines are ``write_headroom: X``, ``read_vs_raw: R`` and ``jpeg_read_x_realtime: J``.
+The last lines are ``write_headroom: X``, ``read_vs_raw: R``, ``evetac_read_vs_raw: E`` and
+``jpeg_read_x_realtime: J``.
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ from mitas_data.episode.writer import DEFAULT_COMPRESSION
 MB = 1e6
 TARGET_HEADROOM = 10.0
 TARGET_READ_VS_RAW = 0.5
+TARGET_EVENTS_VS_RAW = 0.8  # issue 18: raw Evetac event reads
 LOSSLESS = ("gelsight", "evetac_frames", "evetac")
 
 
@@ -464,6 +467,7 @@ def main() -> None:
         "targets_met": {
             "write_headroom": headroom >= TARGET_HEADROOM,
             "read_vs_raw": read_vs_raw >= TARGET_READ_VS_RAW,
+            "evetac_read_vs_raw": read["evetac"]["vs_raw"] >= TARGET_EVENTS_VS_RAW,
         },
     }
     if args.json:
@@ -471,6 +475,8 @@ def main() -> None:
         return
     print(f"\nwrite_headroom: {headroom:.2f}")
     print(f"read_vs_raw: {read_vs_raw:.3f}")
+    events = read["evetac"]["vs_raw"]
+    print(f"evetac_read_vs_raw: {events:.3f} (target >= {TARGET_EVENTS_VS_RAW:g})")
     print(f"jpeg_read_x_realtime: {jpeg['x_realtime']:.1f}")
 
 

@@ -199,10 +199,17 @@ def _describe(m: Any) -> str:
         if m.mean_prior
         else ""
     )
+    compand = (
+        f"; action chunk companded (action_power {m.action_power:g}: the head models "
+        f"sign(a)|a|^{m.action_power:g} of the normalised chunk a)"
+        if m.action_power != 1.0
+        else ""
+    )
     return (
         f"MiTaS, tiny preset: width {m.dim}, {m.heads} heads, DiT depth {m.depth}, "
         + fusion
         + prior
+        + compand
     )
 
 
