@@ -158,7 +158,7 @@ def rollout_summary(rollouts: list[dict[str, Any]]) -> dict[str, float]:
     ih = [float(r["in_hand_yaw_deg"]) for r in rollouts if "in_hand_yaw_deg" in r]
     # final yaw error against the reset's in-hand yaw: 1 = ignores it, 0 = compensates it
     slope = float(np.polyfit(ih, ye, 1)[0]) if len(ye) == len(ih) > 2 else float("nan")
-    return {
+    out = {
         "yaw_error_vs_in_hand_yaw_slope": slope,
         "steps_mean": mean("steps"),
         "max_depth_mm_mean": mean("max_depth_mm"),
@@ -167,6 +167,33 @@ def rollout_summary(rollouts: list[dict[str, Any]]) -> dict[str, float]:
         # share of rollouts whose key tip entered the keyway at all (max depth > 0)
         "entered_fraction": mean("max_depth_mm", lambda v: float(float(v) > 0.0)),
     }
+    if any("coverage" in r for r in rollouts):  # wiping
+        out |= {
+            "coverage_mean": mean("coverage"),
+            "slipped_out_fraction": mean("slipped_out", lambda v: float(v == "true")),
+            "in_hand_slip_deg_mean": mean("in_hand_slip_deg"),
+            "max_force_n_mean": mean("max_force_n"),
+        }
+    return out
+
+
+#: closed-loop table columns per task beyond success: (header, rollout_summary key, format)
+TASK_COLUMNS: dict[str, list[tuple[str, str, str]]] = {
+    "key_insertion": [
+        ("entered keyway", "entered_fraction", "{:.0%}"),
+        ("abs yaw err °", "abs_yaw_error_deg_mean", "{:.1f}"),
+        ("yaw err / in-hand yaw", "yaw_error_vs_in_hand_yaw_slope", "{:.2f}"),
+        ("rim catches", "rim_catches_mean", "{:.2f}"),
+        ("steps", "steps_mean", "{:.0f}"),
+    ],
+    "wiping": [
+        ("line wiped", "coverage_mean", "{:.0%}"),
+        ("slipped out", "slipped_out_fraction", "{:.0%}"),
+        ("in-hand slip °", "in_hand_slip_deg_mean", "{:.2f}"),
+        ("max force N", "max_force_n_mean", "{:.1f}"),
+        ("steps", "steps_mean", "{:.0f}"),
+    ],
+}
 
 
 def _count(folder: Path) -> int:
@@ -304,28 +331,27 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
         "",
     ]
     sim = res.get("closed_loop", {})
+    cols = TASK_COLUMNS.get(res["params"].get("task", ""), TASK_COLUMNS["key_insertion"])
     if sim:
         lines += [
             "## Closed-loop success (95 % Wilson interval)",
             "",
-            "| variant | successes | rate | 95 % CI | entered keyway | abs yaw err ° "
-            "| yaw err / in-hand yaw | rim catches | steps |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| variant | successes | rate | 95 % CI | " + " | ".join(h for h, _, _ in cols) + " |",
+            "|---|---|---|---|" + "---|" * len(cols),
         ]
         exp = res.get("expert_success")
         if exp:
             lines.append(
                 f"| expert (privileged; training demos) | {exp[0]}/{exp[1]} | "
-                f"{exp[0] / exp[1]:.0%} | | | | | | |"
+                f"{exp[0] / exp[1]:.0%} | |" + " |" * len(cols)
             )
         for k, v in sim.items():
             lo, hi = v["ci95"]
             lines.append(
                 f"| {k} | {v['successes']}/{v['episodes']} | {v['success_rate']:.0%} | "
-                f"[{lo:.0%}, {hi:.0%}] | {v.get('entered_fraction', float('nan')):.0%} | "
-                f"{v['abs_yaw_error_deg_mean']:.1f} | "
-                f"{v['yaw_error_vs_in_hand_yaw_slope']:.2f} | {v['rim_catches_mean']:.2f} | "
-                f"{v['steps_mean']:.0f} |"
+                f"[{lo:.0%}, {hi:.0%}] | "
+                + " | ".join(f.format(v.get(key, float("nan"))) for _, key, f in cols)
+                + " |"
             )
         lines.append("")
     off = res.get("offline", {})
