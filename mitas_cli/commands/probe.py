@@ -35,11 +35,12 @@ def probe(
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
-    """Probe a policy: ridge regression of each episode's in-hand pose (u, v mm; yaw deg, from
-    the sim's outcome record) from every sensor's normalised input, stem tokens and fused
-    conditioning tokens, cross-validated over episodes. A sensor whose input scores high and
-    whose tokens score low is one the encoder has not learnt to read."""
-    from mitas_data.evaluation.probe import TARGETS, probe_run
+    """Probe a policy: ridge regression of each episode's in-hand pose (key_insertion: u, v mm,
+    yaw deg; wiping: u mm, tilt deg; from the sim's outcome record) from every sensor's
+    normalised input, stem tokens and fused conditioning tokens, cross-validated over episodes.
+    A sensor whose input scores high and whose tokens score low is one the encoder has not
+    learnt to read."""
+    from mitas_data.evaluation.probe import probe_run
 
     target = out or run / "probe.json"
     with progress_bar() as bar:
@@ -63,7 +64,7 @@ def probe(
     )
     table.add_column("sensor")
     table.add_column("level")
-    for t, unit in TARGETS.items():
+    for t, unit in report.targets.items():
         table.add_column(f"{t.removeprefix('in_hand_')} ({unit})", justify="right")
     for sensor, levels in report.scores.items():
         for level, by_t in levels.items():

@@ -1,8 +1,9 @@
 """Why a policy fails: do its features determine what the sim knows? (``mitas probe RUN``).
 
 For held-out episodes recorded in the simulated rig, every episode's privileged in-hand pose
-(``in_hand_u_mm``, ``in_hand_v_mm``, ``in_hand_yaw_deg`` of its ``mitas.outcome`` record: the
-grasp that GelSight must reveal) is regressed from three levels of each of the policy's sensors:
+(``in_hand_u_mm``, ``in_hand_v_mm``, ``in_hand_yaw_deg`` of its ``mitas.outcome`` record for
+``key_insertion``; ``in_hand_u_mm``, ``in_hand_tilt_deg`` for ``wiping``: :data:`TARGET_SETS`;
+the grasp that GelSight must reveal) is regressed from three levels of each of the policy's sensors:
 
 * ``input``: the normalised model input, average-pooled to a 6 × 8 grid per channel (and, for
   Evetac, its absolute value too): is the information in what the model is fed?
@@ -36,8 +37,14 @@ from mitas_data.evaluation.runs import load_run
 from mitas_data.functional.probe import ProbeScore, ridge_cv
 from mitas_data.model.encoder import MitasEncoder
 
-#: Privileged per-episode quantities (``mitas.outcome`` keys) and their units.
-TARGETS: dict[str, str] = {"in_hand_u_mm": "mm", "in_hand_v_mm": "mm", "in_hand_yaw_deg": "deg"}
+#: Privileged per-episode quantities (``mitas.outcome`` keys) and their units, per sim task:
+#: the first set whose keys every episode's outcome record holds is probed (:func:`targets_of`).
+TARGET_SETS: dict[str, dict[str, str]] = {
+    "key_insertion": {"in_hand_u_mm": "mm", "in_hand_v_mm": "mm", "in_hand_yaw_deg": "deg"},
+    "wiping": {"in_hand_u_mm": "mm", "in_hand_tilt_deg": "deg"},  # the eraser's in-hand pose
+}
+#: the key-insertion set (the default of :func:`privileged_targets`)
+TARGETS: dict[str, str] = TARGET_SETS["key_insertion"]
 LEVELS = ("input", "stem", "tokens")
 _POOL = (6, 8)
 
@@ -45,7 +52,8 @@ _POOL = (6, 8)
 @dataclass(frozen=True, slots=True)
 class ProbeReport:
     """Held-out probe scores: ``scores[sensor][level][target]``; over ``windows`` windows of
-    ``episodes`` episodes, ``folds`` episode-wise folds, ridge ``alpha``."""
+    ``episodes`` episodes, ``folds`` episode-wise folds, ridge ``alpha``; ``targets`` maps each
+    probed quantity to its unit."""
 
     run: Path
     episodes: int
@@ -53,6 +61,7 @@ class ProbeReport:
     folds: int
     alpha: float
     scores: dict[str, dict[str, dict[str, ProbeScore]]]
+    targets: dict[str, str]  # the probed quantities and their units (TARGET_SETS)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -61,7 +70,7 @@ class ProbeReport:
             "windows": self.windows,
             "folds": self.folds,
             "alpha": self.alpha,
-            "targets": TARGETS,
+            "targets": self.targets,
             "scores": {
                 s: {
                     lv: {t: {"r2": v.r2, "rms": v.rms, "std": v.std} for t, v in by_t.items()}
@@ -72,14 +81,27 @@ class ProbeReport:
         }
 
 
-def privileged_targets(paths: Sequence[Path]) -> np.ndarray:
-    """(E, 3) in-hand pose of each episode from its outcome record; a clear error for episodes
-    without it (real or converted data)."""
+def _outcome(path: Path) -> dict[str, str]:
+    with EpisodeReader(path) as ep:
+        return dict(ep.outcome or {})
+
+
+def targets_of(paths: Sequence[Path]) -> dict[str, str]:
+    """The :data:`TARGET_SETS` entry that the first episode's outcome record holds (the
+    key-insertion set when none: :func:`privileged_targets` then names what is missing)."""
+    outcome = _outcome(paths[0]) if paths else {}
+    return next((t for t in TARGET_SETS.values() if all(k in outcome for k in t)), TARGETS)
+
+
+def privileged_targets(paths: Sequence[Path], targets: dict[str, str] | None = None) -> np.ndarray:
+    """(E, len(targets)) privileged quantities of each episode from its outcome record
+    (default: the key-insertion in-hand pose u, v, yaw); a clear error for episodes without
+    them (real or converted data)."""
+    keys = list(TARGETS if targets is None else targets)
     rows = []
     for path in paths:
-        with EpisodeReader(path) as ep:
-            outcome = ep.outcome or {}
-        missing = [k for k in TARGETS if k not in outcome]
+        outcome = _outcome(path)
+        missing = [k for k in keys if k not in outcome]
         if missing:
             raise DataError(
                 f"no privileged {', '.join(missing)} in the mitas.outcome record",
@@ -88,7 +110,7 @@ def privileged_targets(paths: Sequence[Path]) -> np.ndarray:
                 "(`mitas record --rig sim`), which log the in-hand pose",
             )
         try:
-            rows.append([float(outcome[k]) for k in TARGETS])
+            rows.append([float(outcome[k]) for k in keys])
         except ValueError as err:
             raise DataError(f"unreadable in-hand pose in mitas.outcome: {err}", path=path) from err
     return np.asarray(rows, np.float64)
@@ -130,7 +152,8 @@ def probe_run(
     to ``out`` when given."""
     loaded = load_run(run, device=device)
     paths = find_episodes(list(data))
-    truth = privileged_targets(paths)
+    targets = targets_of(paths)
+    truth = privileged_targets(paths, targets)
     ds = WindowDataset(paths, sensors=loaded.sensors, config=loaded.window, stats=loaded.stats)
     target_of = {p: truth[i] for i, p in enumerate(paths)}
     rows = window_rows(ds, windows_per_episode)
@@ -162,8 +185,8 @@ def probe_run(
         if not parts:
             continue
         fit = ridge_cv(np.concatenate(parts), y, g, alpha=alpha, folds=folds, seed=seed)
-        scores.setdefault(s, {})[lv] = dict(zip(TARGETS, fit, strict=True))
-    report = ProbeReport(Path(run), len(np.unique(g)), len(rows), folds, alpha, scores)
+        scores.setdefault(s, {})[lv] = dict(zip(targets, fit, strict=True))
+    report = ProbeReport(Path(run), len(np.unique(g)), len(rows), folds, alpha, scores, targets)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report.to_json(), indent=2))

@@ -72,3 +72,19 @@ def test_episodes_without_the_privileged_pose_are_refused(
         probe_run(run, [real])
     assert err.value.path == real
     assert main(["probe", str(run), "--data", str(real)]) == 1
+
+
+def test_wiping_episodes_probe_the_erasers_in_hand_pose(
+    sim_run: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Each sim task's privileged quantities (TARGET_SETS): wiping records the eraser's in-hand
+    offset and tilt, not a key's yaw."""
+    from mitas_data.evaluation.probe import TARGET_SETS
+
+    _, run = sim_run
+    record_sim(tmp_path / "wipe", task="wiping", episodes=4, seed=5)
+    monkeypatch.setenv("MITAS_CACHE_DIR", str(tmp_path / "cache"))
+    report = probe_run(run, [tmp_path / "wipe"], windows_per_episode=3, folds=2)
+    assert report.targets == TARGET_SETS["wiping"]
+    assert tuple(report.scores["gelsight"]["input"]) == ("in_hand_u_mm", "in_hand_tilt_deg")
+    assert report.to_json()["targets"] == {"in_hand_u_mm": "mm", "in_hand_tilt_deg": "deg"}
