@@ -377,16 +377,25 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
             "over episodes: held-out R² (rms error) at the model input, after the sensor's stem, "
             "and in the conditioning tokens the head attends to.",
             "",
-            "| variant | sensor | level | u (mm) | v (mm) | yaw (°) |",
-            "|---|---|---|---|---|---|",
+        ]
+        first = next(iter(probe.values()))
+        # the probed quantities and units of the task (mitas_data.evaluation.probe.TARGET_SETS)
+        targets = first.get("targets") or {
+            "in_hand_u_mm": "mm",
+            "in_hand_v_mm": "mm",
+            "in_hand_yaw_deg": "deg",
+        }
+        heads = [
+            f"{t.removeprefix('in_hand_').rsplit('_', 1)[0]} ({u})" for t, u in targets.items()
+        ]
+        lines += [
+            "| variant | sensor | level | " + " | ".join(heads) + " |",
+            "|---|---|---|" + "---|" * len(heads),
         ]
         for k, rep in probe.items():
             for sensor, levels in rep["scores"].items():
                 for level, by_t in levels.items():
-                    cells = [
-                        f"{by_t[t]['r2']:.2f} ({by_t[t]['rms']:.2f})"
-                        for t in ("in_hand_u_mm", "in_hand_v_mm", "in_hand_yaw_deg")
-                    ]
+                    cells = [f"{by_t[t]['r2']:.2f} ({by_t[t]['rms']:.2f})" for t in targets]
                     lines.append(f"| {k} | {sensor} | {level} | " + " | ".join(cells) + " |")
         lines.append("")
     curves = res.get("curves", {})
