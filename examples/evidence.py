@@ -385,8 +385,10 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
             "in_hand_v_mm": "mm",
             "in_hand_yaw_deg": "deg",
         }
+        unit = {"deg": "°"}
         heads = [
-            f"{t.removeprefix('in_hand_').rsplit('_', 1)[0]} ({u})" for t, u in targets.items()
+            f"{t.removeprefix('in_hand_').rsplit('_', 1)[0]} ({unit.get(u, u)})"
+            for t, u in targets.items()
         ]
         lines += [
             "| variant | sensor | level | " + " | ".join(heads) + " |",
