@@ -677,7 +677,9 @@ def main(argv: list[str] | None = None) -> int:
         with lock:
             res["offline"][row] = {k: off[k] for k in ("mse_normalised", "mse_physical")}
             rep = json.loads(probe.read_text())
-            res["probe"][row] = {k: rep[k] for k in ("episodes", "windows", "folds", "scores")}
+            res["probe"][row] = {
+                k: rep[k] for k in ("episodes", "windows", "folds", "targets", "scores")
+            }
             res["notes"] = reading(res)
         if dest_name is not None:
             dest = out / dest_name
