@@ -16,7 +16,8 @@ The graph (format :data:`ONNX_FORMAT`, stored in the model's metadata) computes 
 One observation per call (batch 1, as on the robot): with every shape fixed, ONNX Runtime folds
 the shape arithmetic away (measured: 1.34x faster than the same graph with a dynamic batch axis).
 The K Euler steps (x <- x + v(x, k/K) / K) are unrolled, so K is fixed at export time; stem
-centring and the mean prior are part of the graph. Observation preprocessing (decoding,
+centring, the mean prior and the inverse action companding (``ModelConfig.action_power``) are
+part of the graph. Observation preprocessing (decoding,
 resizing, event stacking over 16 frames) stays outside: it is the data layer's job on the robot
 PC as in training. Metadata keys: ``mitas.format``, ``mitas.sensors``, ``mitas.flow_steps``,
 ``mitas.horizon``, ``mitas.action_dim``, ``mitas.window`` (WindowConfig JSON),
