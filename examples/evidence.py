@@ -252,6 +252,19 @@ def _trained(run: Path, cfg: Any) -> bool:
     return bool(json.loads(metrics.read_text().strip().splitlines()[-1])["step"] == cfg.steps)
 
 
+def _weights_id(run: Path) -> str:
+    """sha256 of the run's newest checkpoint weights: a measurement stamped with it is reused
+    only for the very policy it measured (a retrained run invalidates it)."""
+    import hashlib
+
+    from mitas_data.training.checkpoint import latest_checkpoint
+
+    ckpt = latest_checkpoint(run)
+    if ckpt is None:
+        return ""
+    return hashlib.sha256((ckpt / "model.safetensors").read_bytes()).hexdigest()
+
+
 def _stamped(path: Path, stamp: dict[str, Any]) -> bool:
     s = path.with_name(path.name + ".stamp.json")
     return path.exists() and s.exists() and json.loads(s.read_text()) == stamp
@@ -639,7 +652,9 @@ def main(argv: list[str] | None = None) -> int:
             plot_curves(dict(res["curves"]), out / "loss_curves.png")
         save()
         sim_dir = run / "eval_sim"
+        weights = _weights_id(run)
         stamp = {
+            "weights": weights,
             "episodes": args.rollouts,
             "seed": rollout_seed,
             "n_act": args.n_act,
@@ -663,7 +678,7 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"{row}: {js['successes']}/{js['episodes']} successes")
         save()
         offline = run / "eval_offline.json"
-        stamp = {"heldout": args.heldout, "steps": cfg.steps}
+        stamp = {"weights": weights, "heldout": args.heldout, "steps": cfg.steps}
         if not (args.reuse and _stamped(offline, stamp)):
             ev = ["eval", run, "--data", held, "--seed", args.seed, "--threads", 1]
             timed(f"offline_{row}", _mitas([*ev, "--out", offline], logs / f"offline_{row}.log"))
@@ -702,7 +717,10 @@ def main(argv: list[str] | None = None) -> int:
             seed = args.seed + DAGGER_SEED + 20_000 * (r - 1) + 10_000 * k
             folder = work / "episodes" / "dagger" / name / f"round{r}_mix{mix:g}"
             folders.append(folder)
-            if args.reuse and _count(folder) == n:
+            # reused only when recorded by this very policy (a retrained one invalidates them)
+            stamp = {"weights": _weights_id(policy), "episodes": n, "seed": seed}
+            mark = folder.with_name(folder.name + ".rollouts")  # beside it: not an episode
+            if args.reuse and _count(folder) == n and _stamped(mark, stamp):
                 continue
             _log(f"{name}: DAgger round {r}, {n} rollouts at expert mix {mix:g}")
             shutil.rmtree(folder, ignore_errors=True)
@@ -710,6 +728,8 @@ def main(argv: list[str] | None = None) -> int:
             rec += ["--episodes", n, "--seed", seed, "--expert-mix", mix, "--threads", 1]
             log = work / "logs" / f"dagger_{name}_r{r}_{k}.log"
             timed(f"dagger_{name}_r{r}_{k}", _mitas(rec, log))
+            mark.write_text(f"{n} rollouts of {policy}\n")
+            _stamp(mark, stamp)
         return folders
 
     def variant(name: str) -> None:
