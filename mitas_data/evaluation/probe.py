@@ -38,7 +38,8 @@ from mitas_data.functional.probe import ProbeScore, ridge_cv
 from mitas_data.model.encoder import MitasEncoder
 
 #: Privileged per-episode quantities (``mitas.outcome`` keys) and their units, per sim task:
-#: the first set whose keys every episode's outcome record holds is probed (:func:`targets_of`).
+#: the first set whose keys the first episode's outcome record holds is probed, and every
+#: episode must hold it (:func:`targets_of`, :func:`privileged_targets`).
 TARGET_SETS: dict[str, dict[str, str]] = {
     "key_insertion": {"in_hand_u_mm": "mm", "in_hand_v_mm": "mm", "in_hand_yaw_deg": "deg"},
     "wiping": {"in_hand_u_mm": "mm", "in_hand_tilt_deg": "deg"},  # the eraser's in-hand pose
