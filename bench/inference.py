@@ -262,25 +262,26 @@ def deployed(runs: int, warmup: int, steps: int, threads: int) -> dict[str, obje
                 warmup,
                 lambda: None,
             )
+    ort50, ovb50 = _pct(ort, 0.5), _pct(ovb, 0.5)
     return {
         "torch_fast_p50_ms": round(_pct(fast, 0.5), 2),
         "torch_fast_p95_ms": round(_pct(fast, 0.95), 2),
-        "onnx_p50_ms": round(_pct(ort, 0.5), 2),
+        "onnx_p50_ms": round(ort50, 2),
         "onnx_p95_ms": round(_pct(ort, 0.95), 2),
         "onnx_cpu_p50_ms": round(_pct(ort_cpu, 0.5), 2),
-        "onnx_vs_torch_fast": round(_pct(fast, 0.5) / _pct(ort, 0.5), 3),
+        "onnx_vs_torch_fast": round(_pct(fast, 0.5) / ort50, 3),
         "onnx_max_abs_diff": max(diffs["onnxruntime"]),
-        "openvino_bf16_p50_ms": round(_pct(ovb, 0.5), 2),
+        "openvino_bf16_p50_ms": round(ovb50, 2),
         "openvino_bf16_p95_ms": round(_pct(ovb, 0.95), 2),
         "openvino_bf16_cpu_p50_ms": round(_pct(ovb_cpu, 0.5), 2),
-        "openvino_bf16_vs_onnx": round(_pct(ort, 0.5) / _pct(ovb, 0.5), 3),
+        "openvino_bf16_vs_onnx": round(ort50 / ovb50, 3),
         "openvino_bf16_max_abs_diff": max(diffs["openvino-bf16"]),
         "openvino_bf16_native": ov_g.bf16,
         "cpu": _cpu_name(),
         "windows": len(rows),
         # the faster deployed path (both within the 1e-2 tolerance, asserted by the tests)
-        "p50_ms_vge": round(min(_pct(ovb, 0.5), _pct(ort, 0.5)), 2),
-        "p50_ms_vge_path": "openvino-bf16" if _pct(ovb, 0.5) <= _pct(ort, 0.5) else "onnxruntime",
+        "p50_ms_vge": round(min(ovb50, ort50), 2),
+        "p50_ms_vge_path": "openvino-bf16" if ovb50 <= ort50 else "onnxruntime",
     }
 
 

@@ -391,13 +391,11 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
             "and in the conditioning tokens the head attends to.",
             "",
         ]
+        from mitas_data.evaluation.probe import TARGETS
+
         first = next(iter(probe.values()))
-        # the probed quantities and units of the task (mitas_data.evaluation.probe.TARGET_SETS)
-        targets = first.get("targets") or {
-            "in_hand_u_mm": "mm",
-            "in_hand_v_mm": "mm",
-            "in_hand_yaw_deg": "deg",
-        }
+        # the probed quantities and units of the task (TARGET_SETS; older reports: key insertion's)
+        targets = first.get("targets") or TARGETS
         unit = {"deg": "°"}
         heads = [
             f"{t.removeprefix('in_hand_').rsplit('_', 1)[0]} ({unit.get(u, u)})"
