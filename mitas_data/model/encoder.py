@@ -18,6 +18,17 @@ noise draw, on training windows); with centring 68 % and 0.048 against 0.092
 statistic, not a function of the batch: a sample's tokens never depend on the other samples,
 and the update (:meth:`MitasEncoder.update_centres`, once per optimiser step) averages over
 the global batch when training runs in several processes.
+
+The trainer scales the momentum by the learning-rate factor (``TrainConfig.centre_with_lr``):
+centring hides a stem's mean output from the loss except through the running mean's lag, so a
+constant offset the net wants in its tokens is bought by the mean running ahead of the running
+mean. Measured on a tiny V+G policy trained at a constant momentum
+(docs/evidence/key_insertion-paced): the GelSight stem's mean grew to norm 10,800 (per-sample
+spread about 21), the running mean trailed it by 49 at step 2,500, and as the learning rate
+decayed the weights stopped while the running mean caught up (3.5 behind at step 3,000): the
+offset the net relied on vanished and the loss rose from 0.29 to 0.67 (0.29 -> 1.16 at step
+2,500 with the exact mean put in). Moving the running mean at the pace of the weights keeps the
+lag the net was trained with.
 """
 
 from __future__ import annotations
@@ -105,13 +116,14 @@ class MitasEncoder(nn.Module):
         return z - centre
 
     @torch.no_grad()
-    def update_centres(self) -> None:
-        """Fold the stem outputs seen since the last call into the running means (the first
-        update takes the mean as it is). Call once per optimiser step on every process."""
+    def update_centres(self, *, rate: float = 1.0) -> None:
+        """Fold the stem outputs seen since the last call into the running means at momentum
+        ``rate * centre_momentum`` (the first update takes the mean as it is). Call once per
+        optimiser step on every process."""
         if not self.centred:
             return
         world = dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
-        m = 1.0 if int(self.centre_updates) == 0 else self.momentum
+        m = 1.0 if int(self.centre_updates) == 0 else self.momentum * min(max(rate, 0.0), 1.0)
         for s in self.sensors:
             centre: Tensor = getattr(self, f"centre_{s}")
             total, n = self._acc.get(s, (torch.zeros_like(centre), 0))

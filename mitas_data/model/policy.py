@@ -106,11 +106,11 @@ class MitasPolicy(nn.Module):
         )
 
     # --- bookkeeping -----------------------------------------------------------------------
-    def update_statistics(self) -> None:
+    def update_statistics(self, *, rate: float = 1.0) -> None:
         """After each optimiser step: fold the step's stem outputs into the encoder's running
-        means (a no-op for models without stem centring)."""
+        means, their momentum scaled by ``rate`` (a no-op for models without stem centring)."""
         if isinstance(self.encoder, MitasEncoder):
-            self.encoder.update_centres()
+            self.encoder.update_centres(rate=rate)
 
     def count_parameters(self) -> dict[str, int]:
         """Trainable parameters: ``perception`` (encoder), ``head`` and ``total``."""

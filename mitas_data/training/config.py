@@ -34,6 +34,10 @@ class TrainConfig:
     weight_decay: float = 1e-6  # Adam (L2) weight decay
     grad_clip: float = 1.0  # max global gradient norm
     warmup_steps: int = 50  # linear warm-up before the cosine decay
+    #: scale the stem centres' EMA momentum by the learning-rate factor, so that the running
+    #: means move at the pace of the weights (MitasEncoder; False: a constant momentum, as
+    #: every run before 2026-12-22)
+    centre_with_lr: bool = True
     val_fraction: float = 0.1  # share of episodes held out for validation
     val_every: int = 200  # steps between validation losses (0: only at the end)
     val_batches: int = 4  # batches per validation

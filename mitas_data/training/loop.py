@@ -252,7 +252,8 @@ def _optimizer_step(
     loss.backward()
     grad = float(nn.utils.clip_grad_norm_(unwrap(model).parameters(), config.grad_clip))
     opt.step()
-    unwrap(model).update_statistics()
+    pace = lr_factor(step, steps=config.steps, warmup=config.warmup_steps)
+    unwrap(model).update_statistics(rate=pace if config.centre_with_lr else 1.0)
     return float(loss.detach()), grad
 
 

@@ -230,6 +230,16 @@ def test_stem_centring_subtracts_the_running_mean_of_every_stem() -> None:
     m = policy.config.centre_momentum
     torch.testing.assert_close(enc.centre_wrist, (1 - m) * before + m * seen, atol=1e-5, rtol=0)
     assert int(enc.centre_updates) == 2
+    # the trainer paces the momentum by the learning-rate factor (here 0.25; 0 freezes it)
+    before = enc.centre_wrist.clone()
+    policy.loss(other, generator=torch.Generator().manual_seed(0))
+    policy.update_statistics(rate=0.25)
+    mm = 0.25 * m
+    torch.testing.assert_close(enc.centre_wrist, (1 - mm) * before + mm * seen, atol=1e-5, rtol=0)
+    policy.loss(batch, generator=torch.Generator().manual_seed(0))
+    frozen = enc.centre_wrist.clone()
+    policy.update_statistics(rate=0.0)
+    assert torch.equal(enc.centre_wrist, frozen)
 
 
 def test_centred_tokens_of_a_sample_do_not_depend_on_the_rest_of_the_batch() -> None:

@@ -334,3 +334,18 @@ def test_model_options_reach_the_trained_and_reloaded_model(tmp_path: Path, data
         TrainConfig(model_options={"prior_wieght": 1.0})
     with pytest.raises(ConfigError, match="sensors"):
         TrainConfig(model_options={"sensors": ["wrist"]})
+
+
+def test_the_centres_move_at_the_pace_of_the_learning_rate(tmp_path: Path, data: Path) -> None:
+    """centre_with_lr (default) scales the centres' momentum by the learning-rate factor, which
+    the cosine decay brings below 1 in CFG's last steps: the centres end elsewhere than with a
+    constant momentum, from the same seed and batches."""
+    paced = load_checkpoint(train([data], tmp_path / "paced", CFG).checkpoint).model
+    const_cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "centre_with_lr": False})
+    const = load_checkpoint(train([data], tmp_path / "const", const_cfg).checkpoint).model
+    centres = [
+        k for k in paced if k.startswith("encoder.centre_") and k != "encoder.centre_updates"
+    ]
+    assert centres
+    assert all(int(m["encoder.centre_updates"]) == CFG.steps for m in (paced, const))
+    assert any(not torch.allclose(paced[k], const[k], atol=1e-6) for k in centres)
