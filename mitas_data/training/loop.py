@@ -112,11 +112,13 @@ def lr_factor(step: int, *, steps: int, warmup: int) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
 
 
-def set_lr(opt: torch.optim.Optimizer, config: TrainConfig, step: int) -> None:
+def set_lr(opt: torch.optim.Optimizer, config: TrainConfig, step: int) -> float:
+    """Set both groups' learning rates for ``step``; return the factor (:func:`lr_factor`)."""
     f = lr_factor(step, steps=config.steps, warmup=config.warmup_steps)
     for group in opt.param_groups:
         base = config.lr_encoder if group["name"] == "encoder" else config.lr_policy
         group["lr"] = base * f
+    return f
 
 
 # --- the run ------------------------------------------------------------------------------------
@@ -246,13 +248,12 @@ def _optimizer_step(
     env: Dist,
 ) -> tuple[float, float]:
     """One optimiser step of the recipe; returns (loss, gradient norm before clipping)."""
-    set_lr(opt, config, step)
+    pace = set_lr(opt, config, step)
     loss = policy_loss(model, batch, config, step, env)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     grad = float(nn.utils.clip_grad_norm_(unwrap(model).parameters(), config.grad_clip))
     opt.step()
-    pace = lr_factor(step, steps=config.steps, warmup=config.warmup_steps)
     unwrap(model).update_statistics(rate=pace if config.centre_with_lr else 1.0)
     return float(loss.detach()), grad
 
