@@ -31,21 +31,14 @@ import torch
 import torch.nn.functional as F
 
 from mitas_data.data.dataset import WindowDataset, find_episodes, to_model_batch
-from mitas_data.episode import EpisodeReader
-from mitas_data.errors import DataError
+from mitas_data.data.privileged import TARGET_SETS, TARGETS, privileged_targets, targets_of
 from mitas_data.evaluation.runs import load_run
 from mitas_data.functional.probe import ProbeScore, ridge_cv
 from mitas_data.model.encoder import MitasEncoder
 
-#: Privileged per-episode quantities (``mitas.outcome`` keys) and their units, per sim task:
-#: the first set whose keys the first episode's outcome record holds is probed, and every
-#: episode must hold it (:func:`targets_of`, :func:`privileged_targets`).
-TARGET_SETS: dict[str, dict[str, str]] = {
-    "key_insertion": {"in_hand_u_mm": "mm", "in_hand_v_mm": "mm", "in_hand_yaw_deg": "deg"},
-    "wiping": {"in_hand_u_mm": "mm", "in_hand_tilt_deg": "deg"},  # the eraser's in-hand pose
-}
-#: the key-insertion set (the default of :func:`privileged_targets`)
-TARGETS: dict[str, str] = TARGET_SETS["key_insertion"]
+#: re-exported from :mod:`mitas_data.data.privileged`, where they live
+__all__ = ["LEVELS", "TARGETS", "TARGET_SETS", "ProbeReport", "privileged_targets", "probe_run"]
+__all__ += ["targets_of", "window_rows"]
 LEVELS = ("input", "stem", "tokens")
 _POOL = (6, 8)
 
@@ -80,41 +73,6 @@ class ProbeReport:
                 for s, by_level in self.scores.items()
             },
         }
-
-
-def _outcome(path: Path) -> dict[str, str]:
-    with EpisodeReader(path) as ep:
-        return dict(ep.outcome or {})
-
-
-def targets_of(paths: Sequence[Path]) -> dict[str, str]:
-    """The :data:`TARGET_SETS` entry that the first episode's outcome record holds (the
-    key-insertion set when none: :func:`privileged_targets` then names what is missing)."""
-    outcome = _outcome(paths[0]) if paths else {}
-    return next((t for t in TARGET_SETS.values() if all(k in outcome for k in t)), TARGETS)
-
-
-def privileged_targets(paths: Sequence[Path], targets: dict[str, str] | None = None) -> np.ndarray:
-    """(E, len(targets)) privileged quantities of each episode from its outcome record
-    (default: the key-insertion in-hand pose u, v, yaw); a clear error for episodes without
-    them (real or converted data)."""
-    keys = list(TARGETS if targets is None else targets)
-    rows = []
-    for path in paths:
-        outcome = _outcome(path)
-        missing = [k for k in keys if k not in outcome]
-        if missing:
-            raise DataError(
-                f"no privileged {', '.join(missing)} in the mitas.outcome record",
-                path=path,
-                hint="`mitas probe` needs episodes recorded in the simulated rig "
-                "(`mitas record --rig sim`), which log the in-hand pose",
-            )
-        try:
-            rows.append([float(outcome[k]) for k in keys])
-        except ValueError as err:
-            raise DataError(f"unreadable in-hand pose in mitas.outcome: {err}", path=path) from err
-    return np.asarray(rows, np.float64)
 
 
 def _pooled(x: torch.Tensor, *, events: bool) -> torch.Tensor:

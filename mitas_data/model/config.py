@@ -79,6 +79,13 @@ class ModelConfig:
     #: error of the model costs fewer millimetres there (0.5: an error e at 0 becomes e^2);
     #: 1 = the chunk as it is (the paper)
     action_power: float = 1.0
+    #: privileged auxiliary read-out, for sim data only (reported apart from the paper's
+    #: behaviour cloning): the ``mitas.outcome`` quantities (``mitas_data.data.privileged``,
+    #: e.g. ``in_hand_yaw_deg``) that a linear layer predicts from the mean conditioning token,
+    #: standardised, its MSE weighted by ``grasp_weight`` beside the policy loss; sampling
+    #: never uses it. () = none (the paper)
+    grasp_targets: tuple[str, ...] = ()
+    grasp_weight: float = 1.0
 
     # --- Sparsh-X / ViT baselines ----------------------------------------------------------
     sparsh_uni_depth: int = 8  # unimodal layers per modality
@@ -105,6 +112,11 @@ class ModelConfig:
             raise ConfigError("must be in (0, 1]", field="centre_momentum")
         if self.prior_weight < 0:
             raise ConfigError("must be >= 0", field="prior_weight")
+        object.__setattr__(self, "grasp_targets", tuple(str(t) for t in self.grasp_targets))
+        if len(set(self.grasp_targets)) != len(self.grasp_targets):
+            raise ConfigError("names a quantity twice", field="grasp_targets")
+        if self.grasp_weight < 0:
+            raise ConfigError("must be >= 0", field="grasp_weight")
         if not 0.0 < self.action_power <= 1.0:
             raise ConfigError(f"must be in (0, 1], got {self.action_power}", field="action_power")
         if self.mlp_ratio <= 0:

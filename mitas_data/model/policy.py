@@ -21,6 +21,11 @@ integrated residual.
 Action companding (``config.action_power`` p < 1): the head and the prior model
 ``x1 = sign(a) |a|^p`` of the normalised chunk ``a``; ``sample`` returns ``decode_chunk(x)``,
 the normalised chunk again.
+
+Grasp read-out (``config.grasp_targets``, privileged, sim data only): a linear layer predicts
+the batch's ``grasp`` (B, k) — the episode's standardised in-hand pose, which the trainer adds
+from the ``mitas.outcome`` records — from the mean conditioning token, and ``loss`` adds its MSE
+(``config.grasp_weight``). It shapes what the encoder keeps; ``sample`` never uses it.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mitas_data.errors import ConfigError, DataError
@@ -104,6 +110,10 @@ class MitasPolicy(nn.Module):
             if config.mean_prior
             else None
         )
+        # privileged grasp read-out (config.grasp_targets): mean token -> standardised pose
+        self.readout = (
+            nn.Linear(config.dim, len(config.grasp_targets)) if config.grasp_targets else None
+        )
 
     # --- bookkeeping -----------------------------------------------------------------------
     def update_statistics(self, *, rate: float = 1.0) -> None:
@@ -125,7 +135,9 @@ class MitasPolicy(nn.Module):
 
     def _head_parameters(self) -> list[nn.Parameter]:
         params = list(self.head.parameters())
-        return params + (list(self.prior.parameters()) if self.prior is not None else [])
+        for extra in (self.prior, self.readout):
+            params += list(extra.parameters()) if extra is not None else []
+        return params
 
     def _sensors(self, sensors: tuple[str, ...] | None) -> tuple[str, ...]:
         if sensors is None:
@@ -154,7 +166,8 @@ class MitasPolicy(nn.Module):
         t: Tensor | None = None,
         drop_evetac: Tensor | None = None,
     ) -> Tensor:
-        """Masked flow-matching loss of one batch (scalar).
+        """Masked flow-matching loss of one batch (scalar), plus the grasp read-out's MSE when
+        the model has one and the batch holds ``grasp`` (B, k).
 
         ``sensors`` forces one sensor subset for every sample; otherwise a co-trained model drops
         Evetac for half the batch (``drop_evetac``, bool (B,), True = without Evetac; default
@@ -195,12 +208,14 @@ class MitasPolicy(nn.Module):
             drop = drop.to(device="cpu", dtype=torch.bool)
             pred = torch.empty_like(x1)
             mu = torch.zeros_like(x1)
+            pooled = x1.new_empty(b, cfg.dim)
             for rows, group_sensors in ((drop, cfg.sensors), (~drop, self.encoder.sensors)):
                 idx = rows.nonzero().squeeze(1).to(dev)
                 if idx.numel() == 0:
                     continue
                 obs = {k: v[idx] for k, v in batch.items() if k in group_sensors}
                 cond = self.encode(obs, group_sensors)
+                pooled[idx] = cond.mean(1)
                 if self.prior is not None:
                     mu[idx] = self.prior(cond, group_sensors)
                 pred[idx] = self.head(self._residual(xt[idx], t[idx], mu[idx]), t[idx], cond)
@@ -209,11 +224,23 @@ class MitasPolicy(nn.Module):
             cond = self.encode(batch, sensors)
             mu = self.prior(cond, sensors) if self.prior is not None else torch.zeros_like(x1)
             pred = self.head(self._residual(xt, t, mu), t, cond)
+            pooled = cond.mean(1)
         mask = batch.get("action_mask")
         if self.prior is None:
-            return masked_mse(pred, u, mask)
-        # the flow matches the residual x1 - mu (mu detached: its own MSE trains it)
-        return masked_mse(pred, u - mu.detach(), mask) + cfg.prior_weight * masked_mse(mu, x1, mask)
+            loss = masked_mse(pred, u, mask)
+        else:  # the flow matches the residual x1 - mu (mu detached: its own MSE trains it)
+            loss = masked_mse(pred, u - mu.detach(), mask) + cfg.prior_weight * masked_mse(
+                mu, x1, mask
+            )
+        grasp = batch.get("grasp")
+        if self.readout is None or grasp is None:
+            return loss
+        if tuple(grasp.shape) != (b, len(cfg.grasp_targets)):
+            raise DataError(
+                f"grasp has shape {tuple(grasp.shape)}, expected ({b}, {len(cfg.grasp_targets)})",
+                stream="grasp",
+            )
+        return loss + cfg.grasp_weight * F.mse_loss(self.readout(pooled), grasp.to(pooled.dtype))
 
     @staticmethod
     def _residual(xt: Tensor, t: Tensor, mu: Tensor) -> Tensor:

@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from mitas_data.data.dataset import WindowDataset, to_model_batch, to_model_inputs
+from mitas_data.data.privileged import privileged_targets
 from mitas_data.data.stats import NormStats
 from mitas_data.errors import CheckpointError, UsageError
 from mitas_data.model import MitasPolicy, ModelConfig, build_model
@@ -166,10 +167,42 @@ def open_datasets(
     return train_ds, val_ds
 
 
+def grasp_tables(
+    train_ds: WindowDataset, val_ds: WindowDataset | None, targets: tuple[str, ...]
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Each split's privileged quantities per episode (E, k) float32, for the grasp read-out
+    (``ModelConfig.grasp_targets``), standardised by the training split's mean and std."""
+    y = privileged_targets(train_ds.episodes, targets)
+    mean, std = y.mean(0), np.maximum(y.std(0), 1e-6)
+
+    def table(ds: WindowDataset) -> torch.Tensor:
+        z = (privileged_targets(ds.episodes, targets) - mean) / std
+        return torch.as_tensor(z, dtype=torch.float32)
+
+    return table(train_ds), (table(val_ds) if val_ds is not None else None)
+
+
+def with_grasp(
+    batch: dict[str, torch.Tensor], grasp: torch.Tensor | None
+) -> dict[str, torch.Tensor]:
+    """``batch`` with ``grasp``: its windows' rows of a :func:`grasp_tables` table (by the
+    batch's ``episode``); ``batch`` itself when there is no table."""
+    if grasp is None:
+        return batch
+    episode = batch["episode"]
+    return {**batch, "grasp": grasp[episode.cpu()].to(episode.device)}
+
+
 def validation_loss(
-    model: nn.Module, ds: WindowDataset, config: TrainConfig, device: torch.device
+    model: nn.Module,
+    ds: WindowDataset,
+    config: TrainConfig,
+    device: torch.device,
+    *,
+    grasp: torch.Tensor | None = None,
 ) -> float:
-    """Mean loss over ``val_batches`` fixed batches of the validation split (same every time)."""
+    """Mean loss over ``val_batches`` fixed batches of the validation split (same every time);
+    ``grasp``: the split's :func:`grasp_tables` table when the model reads the grasp out."""
     policy = unwrap(model)
     policy.eval()
     sampler = StepBatchSampler(
@@ -183,6 +216,7 @@ def validation_loss(
     with torch.no_grad():
         for i, idx in enumerate(sampler):
             batch = to_model_batch(to_model_inputs(ds.batch(idx, compact=True), ds.config), device)
+            batch = with_grasp(batch, grasp)
             losses.append(float(policy.loss(batch, generator=step_generator(config.seed, i, 1))))
     policy.train()
     return float(np.mean(losses))
@@ -301,6 +335,9 @@ def train(
     stats = NormStats.from_dict(ckpt.meta["stats"]) if ckpt else None
     train_ds, val_ds = open_datasets(data, config, stats=stats)
     meta = _run_meta(config, train_ds)
+    grasp, val_grasp = (
+        grasp_tables(train_ds, val_ds, mcfg.grasp_targets) if mcfg.grasp_targets else (None, None)
+    )
     if ckpt is not None and ckpt.meta["data"]["fingerprint"] != meta["data"]["fingerprint"]:
         raise UsageError(
             "--resume with other data than the run was trained on",
@@ -328,6 +365,7 @@ def train(
         batches = _batches(train_ds, config, start, env)
         for step, batch in zip(range(start, config.steps), batches, strict=True):
             inputs = to_model_batch(to_model_inputs(batch, train_ds.config, device=dev), dev)
+            inputs = with_grasp(inputs, grasp)
             loss_v, grad = _optimizer_step(model, opt, inputs, config, step, env)
             now, done = time.perf_counter(), step + 1
             record: dict[str, Any] = {
@@ -340,7 +378,9 @@ def train(
             }
             tick = now
             if val_ds is not None and _due(done, config.val_every, config.steps):
-                record["val_loss"] = val_v = validation_loss(model, val_ds, config, dev)
+                record["val_loss"] = val_v = validation_loss(
+                    model, val_ds, config, dev, grasp=val_grasp
+                )
             log.write(record)
             if env.main and _due(done, config.checkpoint_every, config.steps):
                 tensors, scalars = optimizer_to_tensors(opt)

@@ -413,3 +413,62 @@ def test_action_power_policy_models_the_companded_chunk() -> None:
             s = sq.sample(batch, steps=3, noise=x0, cached=cached)
             p = plain.sample(batch, steps=3, noise=x0, cached=cached)
             torch.testing.assert_close(s, compand(p, 2.0), atol=1e-5, rtol=1e-5)
+
+
+def test_grasp_readout_adds_its_weighted_mse_and_sampling_ignores_it() -> None:
+    """loss = the policy's loss + grasp_weight * MSE(readout(mean token), grasp); without
+    ``grasp`` in the batch the read-out is left out, and the chunk does not depend on it."""
+    import torch.nn.functional as F
+
+    cfg = replace(preset("tiny", sensors="V+G"), grasp_targets=("u", "yaw"), grasp_weight=0.5)
+    policy = build_model(cfg)
+    perturb_zero_init(policy, seed=3)
+    plain = build_model(replace(cfg, grasp_targets=()))
+    own = policy.state_dict()
+    plain.load_state_dict({k: own[k] for k in plain.state_dict()}, strict=True)
+    batch = make_batch(3, seed=5)
+    grasp = torch.randn(3, 2, generator=torch.Generator().manual_seed(2))
+    g = torch.Generator().manual_seed(9)
+    x0, t = torch.randn(3, 16, 4, generator=g), torch.rand(3, generator=g)
+    with torch.no_grad():
+        base = plain.loss(batch, noise=x0, t=t)
+        torch.testing.assert_close(policy.loss(batch, noise=x0, t=t), base)
+        aux = F.mse_loss(policy.readout(policy.encode(batch).mean(1)), grasp)  # type: ignore[misc]
+        got = policy.loss({**batch, "grasp": grasp}, noise=x0, t=t)
+        torch.testing.assert_close(got, base + 0.5 * aux, atol=1e-6, rtol=1e-6)
+        assert float(aux) > 1e-3
+        noise = torch.randn(3, 16, 4, generator=torch.Generator().manual_seed(4))
+        torch.testing.assert_close(
+            policy.eval().sample(batch, steps=2, noise=noise),
+            plain.eval().sample(batch, steps=2, noise=noise),
+        )
+    with pytest.raises(DataError, match="grasp has shape"):
+        policy.loss({**batch, "grasp": grasp[:, :1]}, noise=x0, t=t)
+    with pytest.raises(ConfigError, match="twice"):
+        replace(cfg, grasp_targets=("u", "u"))
+
+
+def test_grasp_readout_trains_the_encoder_to_keep_the_quantity() -> None:
+    """A quantity only the GelSight image carries (its mean brightness): the read-out's error
+    falls when the encoder and read-out train on it."""
+    cfg = replace(preset("tiny", sensors="V+G"), grasp_targets=("bright",), grasp_weight=1.0)
+    policy = build_model(cfg)
+    batch = make_batch(8, seed=1)
+    grasp = (batch["gelsight"].mean((1, 2, 3)) - batch["gelsight"].mean()).unsqueeze(1)
+    grasp = grasp / grasp.std()
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+
+    def readout_error() -> float:
+        with torch.no_grad():
+            pred = policy.readout(policy.encode(batch).mean(1))  # type: ignore[misc]
+            return float(((pred - grasp) ** 2).mean())
+
+    before = readout_error()
+    for i in range(60):
+        opt.zero_grad()
+        policy.loss(
+            {**batch, "grasp": grasp}, generator=torch.Generator().manual_seed(i)
+        ).backward()
+        opt.step()
+        policy.update_statistics()
+    assert readout_error() < 0.2 * before

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from mitas_data.errors import CheckpointError, ConfigError, UsageError
+from mitas_data.errors import CheckpointError, ConfigError, DataError, UsageError
 from mitas_data.evaluation.runs import load_run
 from mitas_data.training.checkpoint import (
     copy_for_inference,
@@ -349,3 +349,38 @@ def test_the_centres_move_at_the_pace_of_the_learning_rate(tmp_path: Path, data:
     assert centres
     assert all(int(m["encoder.centre_updates"]) == CFG.steps for m in (paced, const))
     assert any(not torch.allclose(paced[k], const[k], atol=1e-6) for k in centres)
+
+
+def test_grasp_readout_in_training_and_its_refusal_on_real_data(
+    tmp_path: Path, data: Path, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    """With grasp_weight 0 the read-out changes nothing (the same losses as a plain run); with
+    a weight its MSE adds to the first loss and the run reloads with it; episodes without the
+    privileged pose (real or converted) are refused before the run folder is written."""
+    from mitas_data.sim import record_sim
+
+    eps = tmp_path_factory.mktemp("sim") / "eps"
+    record_sim(eps, task="key_insertion", episodes=3, seed=5)
+    cfg = TrainConfig(
+        sensors="V+G", steps=3, batch_size=4, val_every=3, val_fraction=0.34, warmup_steps=1
+    )
+    targets = ["in_hand_u_mm", "in_hand_v_mm", "in_hand_yaw_deg"]
+
+    def run(name: str, **opts: object) -> Path:
+        c = TrainConfig.from_dict({**cfg.to_dict(), "model_options": opts})
+        train([eps], tmp_path / name, c)
+        return tmp_path / name
+
+    plain = run("plain")
+    off = run("off", grasp_targets=targets, grasp_weight=0.0)
+    on = run("on", grasp_targets=targets, grasp_weight=1.0)
+    assert losses(off) == losses(plain)
+    assert losses(on)[0] > losses(plain)[0]
+    a, b = load_checkpoint(plain).model, load_checkpoint(on).model
+    assert "readout.weight" in b and "readout.weight" not in a
+    assert load_run(on).policy.config.grasp_targets == tuple(targets)
+    with pytest.raises(DataError, match="in_hand_u_mm") as err:
+        c = TrainConfig.from_dict({**CFG.to_dict(), "model_options": {"grasp_targets": targets}})
+        train([data], tmp_path / "real", c)
+    assert err.value.path is not None and err.value.path.parent == data
+    assert not (tmp_path / "real").exists()
