@@ -232,11 +232,20 @@ def _describe(m: Any) -> str:
         if m.action_power != 1.0
         else ""
     )
+    grasp = (
+        f"; **privileged grasp read-out** (a linear layer predicts the sim's recorded "
+        f"{', '.join(m.grasp_targets)} from the mean conditioning token, its MSE weighted "
+        f"{m.grasp_weight:g} beside the policy loss: labels a real rig does not have, so not "
+        "plain behaviour cloning and not the paper's comparison)"
+        if m.grasp_targets
+        else ""
+    )
     return (
         f"MiTaS, tiny preset: width {m.dim}, {m.heads} heads, DiT depth {m.depth}, "
         + fusion
         + prior
         + compand
+        + grasp
     )
 
 
