@@ -175,22 +175,19 @@ def grasp_tables(
     y = privileged_targets(train_ds.episodes, targets)
     mean, std = y.mean(0), np.maximum(y.std(0), 1e-6)
 
-    def table(ds: WindowDataset) -> torch.Tensor:
-        z = (privileged_targets(ds.episodes, targets) - mean) / std
-        return torch.as_tensor(z, dtype=torch.float32)
+    def table(z: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor((z - mean) / std, dtype=torch.float32)
 
-    return table(train_ds), (table(val_ds) if val_ds is not None else None)
+    val = table(privileged_targets(val_ds.episodes, targets)) if val_ds is not None else None
+    return table(y), val
 
 
 def with_grasp(
     batch: dict[str, torch.Tensor], grasp: torch.Tensor | None
 ) -> dict[str, torch.Tensor]:
-    """``batch`` with ``grasp``: its windows' rows of a :func:`grasp_tables` table (by the
-    batch's ``episode``); ``batch`` itself when there is no table."""
-    if grasp is None:
-        return batch
-    episode = batch["episode"]
-    return {**batch, "grasp": grasp[episode.cpu()].to(episode.device)}
+    """``batch`` with ``grasp``: its windows' rows of a :func:`grasp_tables` table on the
+    batch's device (by the batch's ``episode``); ``batch`` itself when there is no table."""
+    return batch if grasp is None else {**batch, "grasp": grasp[batch["episode"]]}
 
 
 def validation_loss(
@@ -335,9 +332,10 @@ def train(
     stats = NormStats.from_dict(ckpt.meta["stats"]) if ckpt else None
     train_ds, val_ds = open_datasets(data, config, stats=stats)
     meta = _run_meta(config, train_ds)
-    grasp, val_grasp = (
-        grasp_tables(train_ds, val_ds, mcfg.grasp_targets) if mcfg.grasp_targets else (None, None)
-    )
+    grasp = val_grasp = None
+    if mcfg.grasp_targets:  # the tables on the device once: each step only indexes them
+        grasp, val_grasp = grasp_tables(train_ds, val_ds, mcfg.grasp_targets)
+        grasp, val_grasp = grasp.to(dev), (val_grasp.to(dev) if val_grasp is not None else None)
     if ckpt is not None and ckpt.meta["data"]["fingerprint"] != meta["data"]["fingerprint"]:
         raise UsageError(
             "--resume with other data than the run was trained on",
