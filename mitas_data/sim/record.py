@@ -258,6 +258,11 @@ def _run_episode(
             return r.success, steps, n_events
 
 
+def _expert_metadata(env: SimEnv, act: Actor | None, labels: ExpertLabels | None) -> dict[str, str]:
+    """Which of the task's experts acted or labelled, and its settings."""
+    return env.task.expert_metadata() if act is None or labels is not None else {}
+
+
 def record_sim_episode(
     path: str | os.PathLike[str],
     *,
@@ -300,6 +305,7 @@ def record_sim_episode(
             "dataset_seed": str(seed),
             **(noise.metadata() if noise is not None and act is None else {}),
             **(labels.metadata() if labels is not None else {}),
+            **_expert_metadata(env, act, labels),
             **(extra or {}),
         },
     )

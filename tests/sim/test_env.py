@@ -196,14 +196,16 @@ def test_key_expert_backs_off_a_bound_blade_and_the_arm_yields_towards_the_keywa
     assert worst < 1.0  # mm: clearance + chamfer + the arm's give
 
 
-def test_key_feedback_expert_is_memoryless() -> None:
-    """The default key expert is a function of the state alone (no phase, no random aim): the
-    same state gives the same action whatever the random stream, and it succeeds without a
-    rim catch."""
+@pytest.mark.parametrize("style", ["steady", "feedback"])
+def test_key_feedback_expert_is_memoryless(style: str) -> None:
+    """The default key expert (and its gated variant) is a function of the state alone (no
+    phase, no random aim): the same state gives the same action whatever the random stream,
+    and it succeeds without a rim catch."""
     env = make_env("key_insertion", seed=0)
     env.reset(seed=0)
     task = env.task
-    assert task.expert_style == "feedback"  # type: ignore[attr-defined]
+    assert type(task).expert_style == "steady"  # type: ignore[attr-defined]
+    task.expert_style = style  # type: ignore[attr-defined]
     while True:
         a = task.expert(np.random.default_rng(1), know_in_hand=True)
         b = task.expert(np.random.default_rng(2), know_in_hand=True)
@@ -269,3 +271,21 @@ def test_wrist_camera_tells_a_yaw_from_a_sideways_shift() -> None:
     assert abs(lock_column(panned) - lock_column(straight)) < 0.05
     wall = np.abs(view(panned) - view(straight))[:30]  # top rows: wall only
     assert wall.mean() > 3.0
+
+
+def test_key_steady_expert_advances_near_the_wall_where_the_gated_one_holds() -> None:
+    """Within 10 mm of the wall and 0.5 mm off the keyway (inside the 0.65 mm chamfer window):
+    the steady expert advances 0.7 mm per step while servoing; the gated one holds (advance 0)
+    until it is aligned to 0.15 mm."""
+    env = make_env("key_insertion", seed=0)
+    env.reset(seed=0)
+    task = env.task
+    while task.errors(task.ee)[0] < -8.0:  # type: ignore[attr-defined]
+        env.step(env.expert_action())
+    x, y, z, yaw = task.ee
+    task.ee = (x, y, z + 0.5, yaw)  # 0.5 mm above the keyway
+    steady = task._expert_feedback(know_in_hand=True, gate=False)  # type: ignore[attr-defined]
+    gated = task._expert_feedback(know_in_hand=True, gate=True)  # type: ignore[attr-defined]
+    assert steady[0] == pytest.approx(0.7, abs=0.05)  # mm, forward
+    assert gated[0] == pytest.approx(0.0, abs=0.05)
+    assert steady[2] == pytest.approx(gated[2]) and steady[2] < -0.3  # both servo down

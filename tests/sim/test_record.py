@@ -69,6 +69,7 @@ def test_demo_noise_is_executed_while_the_expert_action_is_recorded(tmp_path: Pa
     assert np.abs(clean).max() < 1e-6 and "demo_noise_mm" not in clean_extra
     assert 0.25 < noisy.std() < 1.0, noisy  # 0.5 mm asked
     assert noisy_extra["demo_noise_mm"] == "0.5" and noisy_extra["demo_noise_deg"] == "0"
+    assert clean_extra["expert_style"] == "steady" and clean_extra["expert_push_mm"] == "2"
     with pytest.raises(SimError, match="noise"):
         DemoNoise(mm=-1.0)
 

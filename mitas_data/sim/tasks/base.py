@@ -142,6 +142,10 @@ class Task(ABC):
     def expert(self, rng: np.random.Generator, *, know_in_hand: bool) -> np.ndarray:
         """Privileged expert's next action (4,) in the EE frame: dx, dy, dz mm, dyaw rad."""
 
+    def expert_metadata(self) -> dict[str, str]:
+        """Which expert (and its settings) acts, for a demo's metadata; none for a task with one."""
+        return {}
+
     # --- shared mechanics ----------------------------------------------------------------------
     def object_pose(self, ee: tuple[float, float, float, float]) -> tuple[float, float, float]:
         """World (x, y, yaw) of the object frame for EE pose ``ee`` incl. elastic shear."""

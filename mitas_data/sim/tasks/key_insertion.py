@@ -242,20 +242,37 @@ class KeyInsertion(Task):
 
     # --- privileged expert ---------------------------------------------------------------------
     #: Which privileged expert demonstrates the task:
-    #: ``"feedback"`` (default): a memoryless state-feedback law (``_expert_feedback``): the same
-    #: state always gets the same action, so a policy can copy it from what its sensors show.
-    #: Measured (200 resets): 100 % success, 0 rim catches, 61 steps; run blind (the nominal
-    #: grasp, all a camera can know) 5 %. A 2×256 MLP cloned from 200 of its demos on ideal
-    #: features reaches 100/100 with the exact grasp and 82/100 with a 1° / 0.15 mm grasp-read
-    #: error.
+    #: ``"steady"`` (default): the memoryless state-feedback law of ``_expert_feedback`` without
+    #: its alignment gate: within 10 mm of the wall it advances 0.7 mm per step whatever the
+    #: alignment (the 0.4 mm chamfer and the rim do the rest) and backs off only when the rim has
+    #: caught the tip, which touch senses. Near the wall its advance does not depend on a
+    #: sub-millimetre quantity a camera cannot read, so a policy can copy it. Measured (the law run
+    #: with a perception error, 60 resets each; examples/expert_gate.py): with a 0.5 mm / 2 deg
+    #: bias and 0.3 mm / 1 deg jitter in its reading of the keyway and grasp, 45 % success against
+    #: 0 % for the gated law (which waits in front of the wall for an alignment it never reads);
+    #: with the exact state both 100 %, 61 steps, no rim catch.
+    #: ``"feedback"``: the same law with the gate: hold in front of the wall until aligned to
+    #: 0.15-0.3 mm and 0.5-1 deg. Measured (200 resets): 100 % success, 0 rim catches, 61 steps;
+    #: run blind (the nominal grasp, all a camera can know) 5 %. A 2×256 MLP cloned from 200 of
+    #: its demos on ideal features reaches 100/100 with the exact grasp and 82/100 with a 1° /
+    #: 0.15 mm grasp-read error. Policies cloned from it by `mitas train` hover in front of the
+    #: wall: 25 of 33 failures of docs/evidence/key_insertion-paced never touch the keyway.
     #: ``"scripted"``: the earlier expert with hidden phases (align / insert / back off, random
     #: re-aims per attempt): 100 % success itself, but the same observation maps to different
     #: actions by phase, and the same MLP clones it only to 62/100 even with the exact grasp.
-    expert_style = "feedback"
+    expert_style = "steady"
+    #: The feedback experts' advance per step with the blade in the keyway, mm (the arm's
+    #: impedance turns it into the push: 0.89 N per mm of command beyond the pose it reached).
+    expert_push_mm = 2.0
+
+    def expert_metadata(self) -> dict[str, str]:
+        return {"expert_style": self.expert_style, "expert_push_mm": f"{self.expert_push_mm:g}"}
 
     def expert(self, rng: np.random.Generator, *, know_in_hand: bool) -> np.ndarray:
-        if self.expert_style == "feedback":
-            return self._expert_feedback(know_in_hand=know_in_hand)
+        if self.expert_style in ("steady", "feedback"):
+            return self._expert_feedback(
+                know_in_hand=know_in_hand, gate=self.expert_style == "feedback"
+            )
         ih = self.in_hand if know_in_hand else (4.0, 0.0, 0.0)
         lx, ly, lz = self.lock
         yaw_goal = -ih[2] + self._aim[2]
@@ -302,13 +319,14 @@ class KeyInsertion(Task):
             float(rng.normal(0, s_rad)),
         )
 
-    def _expert_feedback(self, *, know_in_hand: bool) -> np.ndarray:
+    def _expert_feedback(self, *, know_in_hand: bool, gate: bool = False) -> np.ndarray:
         """Memoryless expert: the action is a function of the current state only (no phase, no
         random aim), so that every demo state has one action a policy can copy from what its
         sensors show: the lock (camera), the in-hand pose and contact (GelSight), the catch
         (force / events). Servo lateral, vertical and yaw onto the keyway at every step; advance
-        fast far from the wall, 0.7 mm per step once within 10 mm and aligned, hold while not
-        aligned; when the rim has caught the tip, back off 1.5 mm (the servo then re-aligns)."""
+        fast far from the wall, 0.7 mm per step once within 10 mm (with ``gate``: only while
+        aligned, holding otherwise); when the rim has caught the tip, back off 1.5 mm (the servo
+        then re-aligns)."""
         ih = self.in_hand if know_in_hand else self.nominal_in_hand
         lx, ly, lz = self.lock
         x, y, z, yaw = self.ee
@@ -321,11 +339,14 @@ class KeyInsertion(Task):
         wy = 0.8 * (ly - gy - y)
         wz = 0.8 * (lz - z)
         wyaw = max(-0.09, min(0.09, 0.8 * wrap(yaw_goal - yaw)))
-        misalign = max(abs(ey) / 0.15, abs(ez) / 0.15, abs(eyaw) / math.radians(0.5))
+        misalign = (
+            max(abs(ey) / 0.15, abs(ez) / 0.15, abs(eyaw) / math.radians(0.5)) if gate else 0.0
+        )
         if self.mode == "caught":
             wx = -1.5
         elif self.mode == "inserted" or depth > -10.5:
-            wx = 0.7 * min(1.0, max(0.0, 2.0 - misalign)) if self.mode != "inserted" else 0.7
+            gated = 0.7 * min(1.0, max(0.0, 2.0 - misalign))
+            wx = gated if self.mode != "inserted" else self.expert_push_mm
         else:
             wx = min(9.0, 0.6 * (-10.0 - depth))
         n = math.hypot(wx, wy)
