@@ -249,14 +249,18 @@ class KeyInsertion(Task):
     #: sub-millimetre quantity a camera cannot read, so a policy can copy it. Measured (the law run
     #: with a perception error, 60 resets each; examples/expert_gate.py): with a 0.5 mm / 2 deg
     #: bias and 0.3 mm / 1 deg jitter in its reading of the keyway and grasp, 45 % success against
-    #: 0 % for the gated law (which waits in front of the wall for an alignment it never reads);
-    #: with the exact state both 100 %, 61 steps, no rim catch.
+    #: 0 % for the gated law (which waits in front of the wall for an alignment it never reads),
+    #: and 78 % with the firmer push in the keyway (``expert_push_mm`` 2.0 instead of 0.7: a push
+    #: of up to 1.8 N overcomes the friction of a blade bound by up to ~2 deg, where 0.7 mm
+    #: stalls from ~1.2 deg at 12 mm); with the exact state 100 %, no rim catch, 34 steps (61 at
+    #: 0.7 mm). Run blind (the nominal grasp) 10 % (8.5 % at 0.7 mm; 200 resets).
     #: ``"feedback"``: the same law with the gate: hold in front of the wall until aligned to
-    #: 0.15-0.3 mm and 0.5-1 deg. Measured (200 resets): 100 % success, 0 rim catches, 61 steps;
+    #: 0.15-0.3 mm and 0.5-1 deg. Measured (200 resets, push 0.7): 100 %, 0 rim catches, 61 steps;
     #: run blind (the nominal grasp, all a camera can know) 5 %. A 2×256 MLP cloned from 200 of
     #: its demos on ideal features reaches 100/100 with the exact grasp and 82/100 with a 1° /
     #: 0.15 mm grasp-read error. Policies cloned from it by `mitas train` hover in front of the
-    #: wall: 25 of 33 failures of docs/evidence/key_insertion-paced never touch the keyway.
+    #: wall: 25 of the 33 failures of docs/evidence/key_insertion-paced's V+G+E never enter the
+    #: keyway (the 9 traced wait 5-12 mm before the wall, 1-7 mm off, until the time limit).
     #: ``"scripted"``: the earlier expert with hidden phases (align / insert / back off, random
     #: re-aims per attempt): 100 % success itself, but the same observation maps to different
     #: actions by phase, and the same MLP clones it only to 62/100 even with the exact grasp.
