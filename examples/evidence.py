@@ -302,6 +302,14 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
         f"Status: **{res['status']}**.",
         "",
     ]
+    if p.get("experts"):
+        who = "; ".join(f"`{st}`, push {mm} mm per step in the keyway" for st, mm in p["experts"])
+        lines += [
+            f"**Expert** (the demos' metadata: `expert_style`, `expert_push_mm`): {who}; "
+            "`?`: the demos predate the key (style `feedback`, push 0.7 mm). "
+            "See `KeyInsertion.expert_style` (mitas_data/sim/tasks/key_insertion.py).",
+            "",
+        ]
     if p.get("demo_noise"):
         n = p["demo_noise"]
         lines += [
@@ -502,6 +510,13 @@ def main(argv: list[str] | None = None) -> int:
         "--kick-deg); the results go to OUT/<task>-kicks",
     )
     ap.add_argument(
+        "--expert-push-mm",
+        type=float,
+        default=None,
+        help="the expert's advance per step in contact (mitas record --expert-push-mm; "
+        "key_insertion default 2.0)",
+    )
+    ap.add_argument(
         "--dagger",
         type=int,
         default=0,
@@ -615,7 +630,8 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(folder, ignore_errors=True)
         log = work / "logs" / f"record_{folder.name}.log"
         rec = ["record", "--out", folder, "--task", args.task, "--episodes", n, "--seed", seed]
-        _mitas([*rec, *noise_args], log)
+        push = [] if args.expert_push_mm is None else ["--expert-push-mm", args.expert_push_mm]
+        _mitas([*rec, *noise_args, *push], log)
 
     jobs = [(f, s, n) for (f, s), n in zip(pieces, sizes, strict=True)]
     jobs.append((held, args.seed + 100_003, args.heldout))
@@ -627,11 +643,15 @@ def main(argv: list[str] | None = None) -> int:
     wins = total = 0
     from mitas_data.episode import EpisodeReader
 
+    experts: set[tuple[str, str]] = set()
     for folder, _ in pieces:
         for f in sorted(folder.glob("*.mcap")):
             with EpisodeReader(f) as ep:
                 wins, total = wins + bool(ep.success), total + 1
+                extra = ep.info.extra
+                experts.add((extra.get("expert_style", "?"), extra.get("expert_push_mm", "?")))
     res["expert_success"] = [wins, total]
+    res["params"]["experts"] = sorted(experts)  # (style, push mm) of the demos' expert
     save()
 
     def fit_and_measure(

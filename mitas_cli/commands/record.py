@@ -79,6 +79,20 @@ def record(
     kick_deg: Annotated[
         float, typer.Option(min=0.0, help="--rig sim: std of a kick's dyaw, in degrees.")
     ] = 0.0,
+    expert: Annotated[
+        str | None,
+        typer.Option(
+            help="--rig sim: which of the task's experts demonstrates (key_insertion: steady "
+            "[default], feedback, scripted; recorded in each episode's metadata).",
+        ),
+    ] = None,
+    expert_push_mm: Annotated[
+        float | None,
+        typer.Option(
+            help="--rig sim: the expert's advance per step once in contact, in mm "
+            "(key_insertion: with the blade in the keyway; default 2.0).",
+        ),
+    ] = None,
     policy: Annotated[
         Path | None,
         typer.Option(
@@ -114,6 +128,8 @@ def record(
         raise UsageError(
             "--noise-mm, --noise-deg and --kick-* apply to --rig sim (the sim's expert)"
         )
+    if (rig != "sim" or policy is not None) and (expert is not None or expert_push_mm is not None):
+        raise UsageError("--expert and --expert-push-mm choose the sim's demonstrating expert")
     if rig != "sim" and policy is not None:
         raise UsageError("--policy applies to --rig sim (the expert labels come from the sim)")
     if policy is None and (expert_mix or threads is not None):
@@ -145,6 +161,8 @@ def record(
                 kick_mm=kick_mm,
                 kick_deg=kick_deg,
             ),
+            expert_style=expert,
+            expert_push_mm=expert_push_mm,
             progress=lambda *_: bar.advance(job),
         )
     ok = sum(1 for r in results if r.success)

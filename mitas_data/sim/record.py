@@ -346,8 +346,13 @@ def record_sim(
     progress: ProgressFn | None = None,
     config: SimConfig | None = None,
     noise: DemoNoise | None = None,
+    expert_style: str | None = None,
+    expert_push_mm: float | None = None,
 ) -> list[RecordResult]:
     """Record ``episodes`` expert episodes into ``out_dir/episode_000000.mcap`` ...
+
+    ``expert_style`` / ``expert_push_mm`` choose the task's expert and its push in contact
+    (``Task.configure_expert``; recorded in each episode's metadata).
 
     Refuses to start (before writing anything) if any target exists and ``overwrite`` is off.
     """
@@ -364,6 +369,7 @@ def record_sim(
                     "episode exists", path=p, hint="pass --overwrite to replace it"
                 )
     env = make_env(task, seed=seed, config=config)
+    env.task.configure_expert(style=expert_style, push_mm=expert_push_mm)
     results: list[RecordResult] = []
     for i, p in enumerate(targets):
         try:

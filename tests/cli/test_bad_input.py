@@ -111,3 +111,17 @@ def test_messages_with_brackets_are_printed_verbatim(tmp_path: Path) -> None:
     missing = tmp_path / "rig[franka].toml"
     proc = mitas("info", str(missing))
     assert_clean_failure(proc, "rig[franka].toml")
+
+
+def test_record_refuses_an_unknown_expert_and_expert_options_of_a_one_expert_task(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "demos"
+    assert_clean_failure(
+        mitas("record", "--out", str(out), "--expert", "nope"), "unknown key_insertion expert"
+    )
+    assert_clean_failure(
+        mitas("record", "--out", str(out), "--task", "wiping", "--expert-push-mm", "1"),
+        "has one expert",
+    )
+    assert not out.exists() or not any(out.iterdir())  # nothing written

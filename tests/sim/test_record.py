@@ -146,3 +146,21 @@ def test_expert_mix_one_executes_the_expert(tmp_path: Path) -> None:
     with pytest.raises(SimError, match="pass act"):
         record_sim_episode(tmp_path / "x.mcap", seed=1, labels=ExpertLabels())
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_record_sim_chooses_the_expert_and_records_it(tmp_path: Path) -> None:
+    """``expert_style`` / ``expert_push_mm`` reach the task's expert (the gated, gentler one
+    takes longer on the same reset) and each episode's metadata names them."""
+    (steady,) = record_sim(tmp_path / "steady", episodes=1, seed=4)
+    (gated,) = record_sim(
+        tmp_path / "gated", episodes=1, seed=4, expert_style="feedback", expert_push_mm=0.7
+    )
+    assert steady.success and gated.success and gated.steps > steady.steps
+    with EpisodeReader(gated.path) as ep:
+        extra = dict(ep.info.extra)
+    assert extra["expert_style"] == "feedback" and extra["expert_push_mm"] == "0.7"
+    with pytest.raises(SimError, match="push"):
+        record_sim(tmp_path / "bad", episodes=1, expert_push_mm=0.0)
+    with pytest.raises(SimError, match="one expert"):
+        record_sim(tmp_path / "wipe", task="wiping", episodes=1, expert_style="steady")
+    assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())

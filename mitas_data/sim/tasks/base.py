@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mitas_data.errors import SimError
+
 if TYPE_CHECKING:
     import trimesh
 
@@ -145,6 +147,12 @@ class Task(ABC):
     def expert_metadata(self) -> dict[str, str]:
         """Which expert (and its settings) acts, for a demo's metadata; none for a task with one."""
         return {}
+
+    def configure_expert(self, *, style: str | None = None, push_mm: float | None = None) -> None:
+        """Choose the expert (``style``) and its in-contact push per step (mm), where the task
+        has several; a task with one expert refuses any option."""
+        if style is not None or push_mm is not None:
+            raise SimError(f"task {self.name!r} has one expert and no expert options")
 
     # --- shared mechanics ----------------------------------------------------------------------
     def object_pose(self, ee: tuple[float, float, float, float]) -> tuple[float, float, float]:

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mitas_data.errors import SimError
 from mitas_data.sim.tasks.base import Polygon, Task, Tick, rot, wrap
 
 if TYPE_CHECKING:
@@ -39,6 +40,7 @@ PIN_FORCE_N = 0.35  # spring pins' sliding resistance
 PIN_DEPTHS_MM = (2.5, 5.5, 8.5, 11.5, 14.5)
 PIN_KICK_MM_S = 110.0
 WALL_X_MM = 450.0
+EXPERT_STYLES = ("steady", "feedback", "scripted")  # see KeyInsertion.expert_style
 TILE_MM = 25.0  # wall tile pitch; grout lines 1.6 mm wide
 GROUT_MM = 1.6
 _WALL_GROUT_RGB = (120, 116, 108)
@@ -271,6 +273,19 @@ class KeyInsertion(Task):
 
     def expert_metadata(self) -> dict[str, str]:
         return {"expert_style": self.expert_style, "expert_push_mm": f"{self.expert_push_mm:g}"}
+
+    def configure_expert(self, *, style: str | None = None, push_mm: float | None = None) -> None:
+        if style is not None:
+            if style not in EXPERT_STYLES:
+                raise SimError(
+                    f"unknown key_insertion expert {style!r}",
+                    hint=f"choose one of: {', '.join(EXPERT_STYLES)}",
+                )
+            self.expert_style = style
+        if push_mm is not None:
+            if not (math.isfinite(push_mm) and 0.0 < push_mm <= 9.0):
+                raise SimError(f"expert push must be in (0, 9] mm per step, got {push_mm}")
+            self.expert_push_mm = push_mm
 
     def expert(self, rng: np.random.Generator, *, know_in_hand: bool) -> np.ndarray:
         if self.expert_style in ("steady", "feedback"):
