@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, SimError
 from .base import DeviceError, RobotState, require
 from .config import Table
 
@@ -115,16 +115,24 @@ class ZeroTeleop:
 
 
 class ExpertTeleop(ZeroTeleop):
-    """``kind = "expert"``: the simulated robot's privileged scripted expert."""
+    """``kind = "expert"``: the simulated robot's privileged scripted expert; ``style`` and
+    ``push_mm`` choose which of the task's experts and its push in contact
+    (``Task.configure_expert``, as ``mitas record --expert/--expert-push-mm``)."""
 
     operator = "expert:sim"
 
-    def __init__(self, robot: Any) -> None:
+    def __init__(self, robot: Any, t: Table | None = None) -> None:
         if not hasattr(robot, "expert_action"):
             raise ConfigError(
                 "the expert needs the simulated robot ([robot] kind = 'sim')", field="teleop.kind"
             )
         self.robot = robot
+        if t is not None:
+            style, push_mm = t.opt("style", str), t.opt("push_mm", float)
+            try:
+                robot.env.task.configure_expert(style=style, push_mm=push_mm)
+            except SimError as err:
+                raise ConfigError(err.message, field="teleop", path=t.path) from err
 
     def action(self, t_ns: int, state: RobotState) -> np.ndarray:
         return np.asarray(self.robot.expert_action(), np.float64)
@@ -230,7 +238,7 @@ def build_teleop(t: Table, *, robot: Any, base: Path, keys: KeyInput | None) -> 
     default = "expert" if hasattr(robot, "expert_action") else "none"
     kind = t.choice("kind", TELEOP_KINDS, default)
     if kind == "expert":
-        return ExpertTeleop(robot)
+        return ExpertTeleop(robot, t)
     if kind == "replay":
         return ReplayTeleop(t, base=base)
     if kind == "keyboard":

@@ -116,3 +116,17 @@ def test_unattended_needs_a_duration_and_keyboard_teleop_a_terminal(tmp_path: Pa
     kb = load_rig_config(rig_file(tmp_path, lambda d: d.update(teleop={"kind": "keyboard"})))
     with pytest.raises(DeviceError, match="needs a terminal"):
         record_rig(kb, tmp_path / "o", duration_s=1.0)
+
+
+def test_an_unknown_expert_style_in_the_teleop_table_names_the_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def edit(d: dict[str, Any]) -> None:
+        d["teleop"] = {"kind": "expert", "style": "nope"}
+
+    rig = rig_file(tmp_path, edit)
+    code = main(["record", "--rig", str(rig), "--duration", "1", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code != 0 and "unknown key_insertion expert 'nope'" in err and "teleop" in err
+    assert "Traceback" not in err
+    assert not list((tmp_path / "o").glob("*.mcap*"))

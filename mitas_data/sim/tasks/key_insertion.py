@@ -253,8 +253,8 @@ class KeyInsertion(Task):
     #: bias and 0.3 mm / 1 deg jitter in its reading of the keyway and grasp, 45 % success against
     #: 0 % for the gated law (which waits in front of the wall for an alignment it never reads),
     #: and 78 % with the firmer push in the keyway (``expert_push_mm`` 2.0 instead of 0.7: a push
-    #: of up to 1.8 N overcomes the friction of a blade bound by up to ~2 deg, where 0.7 mm
-    #: stalls from ~1.2 deg at 12 mm); with the exact state 100 %, no rim catch, 34 steps (61 at
+    #: of up to 1.78 N pushes a blade through at 12 mm with up to 2.5 deg of yaw error, where
+    #: 0.7 mm stalls from 1.45 deg); with the exact state 100 %, no rim catch, 34 steps (61 at
     #: 0.7 mm). Run blind (the nominal grasp) 10 % (8.5 % at 0.7 mm; 200 resets).
     #: ``"feedback"``: the same law with the gate: hold in front of the wall until aligned to
     #: 0.15-0.3 mm and 0.5-1 deg. Measured (200 resets, push 0.7): 100 %, 0 rim catches, 61 steps;
