@@ -305,9 +305,13 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
     if p.get("experts"):
         who = "; ".join(f"`{st}`, push {mm} mm per step in the keyway" for st, mm in p["experts"])
         lines += [
-            f"**Expert** (the demos' metadata: `expert_style`, `expert_push_mm`): {who}; "
-            "`?`: the demos predate the key (style `feedback`, push 0.7 mm). "
-            "See `KeyInsertion.expert_style` (mitas_data/sim/tasks/key_insertion.py).",
+            f"**Expert** (the demos' metadata: `expert_style`, `expert_push_mm`): {who}"
+            + (
+                "; `?`: the demos predate the key (style `feedback`, push 0.7 mm)"
+                if any("?" in e for e in p["experts"])
+                else ""
+            )
+            + ". See `KeyInsertion.expert_style` (mitas_data/sim/tasks/key_insertion.py).",
             "",
         ]
     if p.get("demo_noise"):
