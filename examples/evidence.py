@@ -547,6 +547,9 @@ def main(argv: list[str] | None = None) -> int:
         noise_args += ["--kick-rate", kicks[0], "--kick-mm", kicks[1], "--kick-deg", kicks[2]]
         demo_noise = {**(demo_noise or {}), "kick_rate": kicks[0], "kick_mm": kicks[1]}
         demo_noise["kick_deg"] = kicks[2]
+    expert_args: list[Any] = (
+        [] if args.expert_push_mm is None else ["--expert-push-mm", args.expert_push_mm]
+    )
     import torch
 
     from mitas_data.training.checkpoint import copy_for_inference
@@ -634,8 +637,7 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(folder, ignore_errors=True)
         log = work / "logs" / f"record_{folder.name}.log"
         rec = ["record", "--out", folder, "--task", args.task, "--episodes", n, "--seed", seed]
-        push = [] if args.expert_push_mm is None else ["--expert-push-mm", args.expert_push_mm]
-        _mitas([*rec, *noise_args, *push], log)
+        _mitas([*rec, *noise_args, *expert_args], log)
 
     jobs = [(f, s, n) for (f, s), n in zip(pieces, sizes, strict=True)]
     jobs.append((held, args.seed + 100_003, args.heldout))

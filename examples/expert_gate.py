@@ -49,13 +49,13 @@ def run(
     """Success rate, entered fraction and mean steps of ``style`` under ``error``."""
     sb, sj, sb_deg, sj_deg = error
     env = make_env("key_insertion", seed=seed)
+    env.task.configure_expert(push_mm=push_mm)
     rng = np.random.default_rng(seed)
     wins = entered = 0
     steps: list[int] = []
     for i in range(episodes):
         env.reset(seed=seed * 1000 + i)
         task = cast(KeyInsertion, env.task)
-        task.expert_push_mm = push_mm
         bias = rng.normal(0.0, sb, 2)
         bias_yaw = math.radians(rng.normal(0.0, sb_deg))
         while True:

@@ -121,18 +121,17 @@ class ExpertTeleop(ZeroTeleop):
 
     operator = "expert:sim"
 
-    def __init__(self, robot: Any, t: Table | None = None) -> None:
+    def __init__(self, robot: Any, t: Table) -> None:
         if not hasattr(robot, "expert_action"):
             raise ConfigError(
                 "the expert needs the simulated robot ([robot] kind = 'sim')", field="teleop.kind"
             )
         self.robot = robot
-        if t is not None:
-            style, push_mm = t.opt("style", str), t.opt("push_mm", float)
-            try:
-                robot.env.task.configure_expert(style=style, push_mm=push_mm)
-            except SimError as err:
-                raise ConfigError(err.message, field="teleop", path=t.path) from err
+        style, push_mm = t.opt("style", str), t.opt("push_mm", float)
+        try:
+            robot.env.task.configure_expert(style=style, push_mm=push_mm)
+        except SimError as err:
+            raise ConfigError(err.message, field="teleop", path=t.path) from err
 
     def action(self, t_ns: int, state: RobotState) -> np.ndarray:
         return np.asarray(self.robot.expert_action(), np.float64)
