@@ -335,6 +335,15 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
                 "first steps of an episode.",
                 "",
             ]
+        if n.get("aim_mm") or n.get("aim_deg"):
+            lines += [
+                f"**Aiming error** (`--aim-mm {n['aim_mm']:g} --aim-deg {n['aim_deg']:g}`): per "
+                f"episode, one constant offset (std {n['aim_mm']:g} mm per step on dy, dz, "
+                f"{n['aim_deg']:g}° on dyaw) is added to every executed action until the first "
+                "contact, so the expert's servo meets the target misaligned (the rim catches the "
+                "key) and the demos label the back-off and re-alignment that follows.",
+                "",
+            ]
     if p.get("dagger"):
         d = p["dagger"]
         lines += [
@@ -514,6 +523,12 @@ def main(argv: list[str] | None = None) -> int:
         "--kick-deg); the results go to OUT/<task>-kicks",
     )
     ap.add_argument(
+        "--aim",
+        default="",
+        metavar="MM,DEG",
+        help="a first-approach aiming error in the demos (mitas record --aim-mm/--aim-deg)",
+    )
+    ap.add_argument(
         "--expert-push-mm",
         type=float,
         default=None,
@@ -536,7 +551,10 @@ def main(argv: list[str] | None = None) -> int:
     kicks = [float(x) for x in args.kicks.split(",")] if args.kicks else []
     if kicks and len(kicks) != 3:
         ap.error("--kicks takes RATE,MM,DEG")
-    dart = args.noise_mm > 0 or args.noise_deg > 0 or bool(kicks)
+    aim = [float(x) for x in args.aim.split(",")] if args.aim else []
+    if aim and len(aim) != 2:
+        ap.error("--aim takes MM,DEG")
+    dart = args.noise_mm > 0 or args.noise_deg > 0 or bool(kicks) or bool(aim)
     noise_args: list[Any] = (
         ["--noise-mm", args.noise_mm, "--noise-deg", args.noise_deg] if dart else []
     )
@@ -547,6 +565,9 @@ def main(argv: list[str] | None = None) -> int:
         noise_args += ["--kick-rate", kicks[0], "--kick-mm", kicks[1], "--kick-deg", kicks[2]]
         demo_noise = {**(demo_noise or {}), "kick_rate": kicks[0], "kick_mm": kicks[1]}
         demo_noise["kick_deg"] = kicks[2]
+    if aim:
+        noise_args += ["--aim-mm", aim[0], "--aim-deg", aim[1]]
+        demo_noise = {**(demo_noise or {}), "aim_mm": aim[0], "aim_deg": aim[1]}
     expert_args: list[Any] = (
         [] if args.expert_push_mm is None else ["--expert-push-mm", args.expert_push_mm]
     )

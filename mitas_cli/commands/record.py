@@ -79,6 +79,18 @@ def record(
     kick_deg: Annotated[
         float, typer.Option(min=0.0, help="--rig sim: std of a kick's dyaw, in degrees.")
     ] = 0.0,
+    aim_mm: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="--rig sim: std of a per-episode aiming error added to the executed dy and dz "
+            "of every step until the first contact, in mm per step (the demos then show the "
+            "expert meeting the target misaligned and recovering).",
+        ),
+    ] = 0.0,
+    aim_deg: Annotated[
+        float, typer.Option(min=0.0, help="--rig sim: the same for dyaw, in degrees per step.")
+    ] = 0.0,
     expert: Annotated[
         str | None,
         typer.Option(
@@ -124,9 +136,10 @@ def record(
     """
     if out.exists() and not out.is_dir():
         raise UsageError("--out is the folder for the episode files, and this is a file", path=out)
-    if rig != "sim" and (noise_mm or noise_deg or kick_rate or kick_mm or kick_deg):
+    perturbed = any((noise_mm, noise_deg, kick_rate, kick_mm, kick_deg, aim_mm, aim_deg))
+    if rig != "sim" and perturbed:
         raise UsageError(
-            "--noise-mm, --noise-deg and --kick-* apply to --rig sim (the sim's expert)"
+            "--noise-mm, --noise-deg, --kick-* and --aim-* apply to --rig sim (the sim's expert)"
         )
     if (rig != "sim" or policy is not None) and (expert is not None or expert_push_mm is not None):
         raise UsageError("--expert and --expert-push-mm choose the sim's demonstrating expert")
@@ -134,8 +147,10 @@ def record(
         raise UsageError("--policy applies to --rig sim (the expert labels come from the sim)")
     if policy is None and (expert_mix or threads is not None):
         raise UsageError("--expert-mix and --threads apply to --policy")
-    if policy is not None and (noise_mm or noise_deg or kick_rate or kick_mm or kick_deg):
-        raise UsageError("--noise-mm, --noise-deg and --kick-* perturb the expert, not --policy")
+    if policy is not None and perturbed:
+        raise UsageError(
+            "--noise-mm, --noise-deg, --kick-* and --aim-* perturb the expert, not --policy"
+        )
     if rig != "sim":
         _record_rig(Path(rig), out, episodes, duration, overwrite, keys, view, task)
         return
@@ -160,6 +175,8 @@ def record(
                 kick_rate=kick_rate,
                 kick_mm=kick_mm,
                 kick_deg=kick_deg,
+                aim_mm=aim_mm,
+                aim_deg=aim_deg,
             ),
             expert_style=expert,
             expert_push_mm=expert_push_mm,

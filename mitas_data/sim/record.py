@@ -143,21 +143,32 @@ class DemoNoise:
     ``kick_rate`` adds rare large perturbations: at each step, with that probability, one more
     Gaussian kick of std ``kick_mm`` (lateral and vertical only: dy, dz) and ``kick_deg`` (dyaw).
     The steps after a kick show a clearly misaligned state and the expert's correction of it,
-    which the small per-step noise alone shows only at the first steps of an episode."""
+    which the small per-step noise alone shows only at the first steps of an episode.
+
+    ``aim_mm`` / ``aim_deg`` add a first-approach aiming error: per episode, one constant offset
+    (Gaussian, std ``aim_mm`` on dy and dz, ``aim_deg`` on dyaw) is added to every executed
+    action until the tool first touches something (the task's contact force > 0), as a hand
+    that misjudges where the target is until it feels it. The expert's servo (gain 0.8) then
+    settles 1.25 times the offset away from its goal, so the tool often meets the target
+    misaligned (a key: on the rim), and the demos label what the expert does there (a key:
+    back off, re-align), which the white noise and the kicks rarely reach."""
 
     mm: float = 0.0  # std of the dx, dy, dz noise, mm
     deg: float = 0.0  # std of the dyaw noise, degrees
     kick_rate: float = 0.0  # probability per control step of a kick, in [0, 1]
     kick_mm: float = 0.0  # std of a kick's dy, dz, mm
     kick_deg: float = 0.0  # std of a kick's dyaw, degrees
+    aim_mm: float = 0.0  # std of the per-episode dy, dz offset until first contact, mm per step
+    aim_deg: float = 0.0  # the same for dyaw, degrees per step
 
     def __post_init__(self) -> None:
-        vals = (self.mm, self.deg, self.kick_rate, self.kick_mm, self.kick_deg)
+        vals: tuple[float, ...] = (self.mm, self.deg, self.kick_rate, self.kick_mm, self.kick_deg)
+        vals += (self.aim_mm, self.aim_deg)
         if not all(math.isfinite(v) and v >= 0 for v in vals) or self.kick_rate > 1:
             raise SimError(
                 f"demo noise must be finite and >= 0 (kick rate <= 1), got {self.mm} mm, "
                 f"{self.deg} deg, kicks {self.kick_rate} per step of {self.kick_mm} mm, "
-                f"{self.kick_deg} deg"
+                f"{self.kick_deg} deg, aim {self.aim_mm} mm, {self.aim_deg} deg"
             )
 
     @property
@@ -165,8 +176,12 @@ class DemoNoise:
         return self.kick_rate > 0 and (self.kick_mm > 0 or self.kick_deg > 0)
 
     @property
+    def aims(self) -> bool:
+        return self.aim_mm > 0 or self.aim_deg > 0
+
+    @property
     def active(self) -> bool:
-        return self.mm > 0 or self.deg > 0 or self.kicks
+        return self.mm > 0 or self.deg > 0 or self.kicks or self.aims
 
     def std(self) -> NDArray[np.float64]:
         """Per-step noise std in action units (dx, dy, dz m; dyaw rad)."""
@@ -175,6 +190,10 @@ class DemoNoise:
     def kick_std(self) -> NDArray[np.float64]:
         """A kick's std in action units (dx is never kicked)."""
         return np.array([0.0] + [self.kick_mm / 1000.0] * 2 + [math.radians(self.kick_deg)])
+
+    def aim_std(self) -> NDArray[np.float64]:
+        """The aiming offset's std in action units (dx is never offset)."""
+        return np.array([0.0] + [self.aim_mm / 1000.0] * 2 + [math.radians(self.aim_deg)])
 
     def metadata(self) -> dict[str, str]:
         """Episode metadata keys (none for the plain expert)."""
@@ -187,6 +206,8 @@ class DemoNoise:
                 "demo_kick_mm": f"{self.kick_mm:g}",
                 "demo_kick_deg": f"{self.kick_deg:g}",
             }
+        if self.aims:
+            out |= {"demo_aim_mm": f"{self.aim_mm:g}", "demo_aim_deg": f"{self.aim_deg:g}"}
         return out
 
 
@@ -229,6 +250,9 @@ def _run_episode(
     dart = noise if noise is not None and noise.active and act is None else None
     lim = np.array([env.config.hard_step_m] * 3 + [env.config.hard_step_rad])
     rng = np.random.default_rng([seed, 0xDA27])  # the noise: a function of the episode seed
+    aim = None  # the first approach's aiming offset, its own stream (the others stay as they were)
+    if dart is not None and dart.aims:
+        aim = np.random.default_rng([seed, 0xA1A]).normal(0.0, dart.aim_std())
     relabel = labels is not None and act is not None
     mix = labels.expert_mix if labels is not None else 0.0
     steps = 0
@@ -242,10 +266,14 @@ def _run_episode(
             delta = rng.normal(0.0, dart.std())
             if dart.kicks and rng.random() < dart.kick_rate:
                 delta += rng.normal(0.0, dart.kick_std())
+            if aim is not None:
+                delta += aim
             label, action = action, np.clip(action + delta, -lim, lim)
         elif relabel:
             action = np.clip(action, -lim, lim)
         r = env.step(action)
+        if aim is not None and env.task.force_n > 0.0:
+            aim = None  # touched: the hand now knows where the target is
         if label is not None:
             t_action, _ = r.samples["action"][0]
             r.samples["action"][0] = (t_action, np.asarray(label, np.float64))  # the label

@@ -95,6 +95,38 @@ def test_demo_kicks_are_rare_large_perturbations(tmp_path: Path) -> None:
         DemoNoise(kick_rate=1.5, kick_mm=1.0)
 
 
+def test_demo_aim_is_one_offset_until_the_first_contact(tmp_path: Path) -> None:
+    """Aiming error: every executed dz differs from the recorded action by one constant until
+    the key first touches the wall, and not at all afterwards; the rim then catches the key
+    more often than with the clean expert, which still inserts it."""
+    from mitas_data.sim import DemoNoise
+
+    noise = DemoNoise(aim_mm=0.4, aim_deg=1.0)
+    (r,) = record_sim(tmp_path / "aim", episodes=1, seed=3, noise=noise)
+    with EpisodeReader(r.path) as ep:
+        poses, acts = ep.read_poses(), ep.read_actions()
+        extra = dict(ep.info.extra)
+    moved = np.diff(poses.position[:, 2])[: len(acts.delta)]
+    res = (moved - acts.delta[: len(moved), 2]) * 1e3  # mm
+    offset = np.abs(res) > 1e-6
+    k = int(np.argmin(offset))  # the first step without the offset: after the first contact
+    assert k > 10 and offset[:k].all() and not offset[k:].any(), res
+    assert np.ptp(res[:k]) < 1e-6 and abs(res[0]) > 0.01
+    assert extra["demo_aim_mm"] == "0.4" and extra["demo_aim_deg"] == "1"
+    assert noise.active and not DemoNoise().active
+    catches = {}
+    for name, n in (("clean", None), ("aimed", noise)):
+        rs = record_sim(tmp_path / name, episodes=6, seed=11, noise=n)
+        assert all(x.success for x in rs)
+        catches[name] = 0
+        for x in rs:
+            with EpisodeReader(x.path) as ep:
+                catches[name] += int((ep.outcome or {})["rim_catches"])
+    assert catches["aimed"] >= catches["clean"] + 2, catches
+    with pytest.raises(SimError, match="aim"):
+        DemoNoise(aim_deg=-1.0)
+
+
 def test_expert_labels_record_the_experts_action_for_the_actors_states(tmp_path: Path) -> None:
     """DAgger data: an actor drives (here one that only creeps forward), and each recorded
     action is what the expert would do in the state the actor reached (checked by replaying the
