@@ -133,6 +133,11 @@ def write_samples(w: EpisodeWriter, samples: Samples) -> int:
 Actor = Callable[[StepResult], np.ndarray]
 
 
+def _lateral(mm: float, deg: float) -> NDArray[np.float64]:
+    """(0, mm, mm, deg) in action units (dx, dy, dz m; dyaw rad): dx left alone."""
+    return np.array([0.0, mm / 1000.0, mm / 1000.0, math.radians(deg)])
+
+
 @dataclass(frozen=True, slots=True)
 class DemoNoise:
     """DART-style demonstrations: Gaussian noise added to the expert's action before it is
@@ -189,11 +194,11 @@ class DemoNoise:
 
     def kick_std(self) -> NDArray[np.float64]:
         """A kick's std in action units (dx is never kicked)."""
-        return np.array([0.0] + [self.kick_mm / 1000.0] * 2 + [math.radians(self.kick_deg)])
+        return _lateral(self.kick_mm, self.kick_deg)
 
     def aim_std(self) -> NDArray[np.float64]:
         """The aiming offset's std in action units (dx is never offset)."""
-        return np.array([0.0] + [self.aim_mm / 1000.0] * 2 + [math.radians(self.aim_deg)])
+        return _lateral(self.aim_mm, self.aim_deg)
 
     def metadata(self) -> dict[str, str]:
         """Episode metadata keys (none for the plain expert)."""
