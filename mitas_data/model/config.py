@@ -38,6 +38,10 @@ class ModelConfig:
     #: Co-training: Evetac is used in training only (half of each batch drops it); needs a
     #: V+G(-like) ``sensors`` without evetac. The model then also holds the Evetac branch.
     cotrain: bool = False
+    #: Evetac dropout (sensor masking, not the paper's recipe): in training each sample goes
+    #: without Evetac with this probability, through the V+G path of the same weights; the
+    #: deployed policy reads all its sensors. Needs evetac in ``sensors``; 0 = off (the paper)
+    evetac_dropout: float = 0.0
 
     # --- shared widths -------------------------------------------------------------------
     dim: int = 256  # token width D (encoder and head)
@@ -133,6 +137,15 @@ class ModelConfig:
                 )
             if self.model not in ("mitas", "sparsh-x"):
                 raise ConfigError("co-training needs a multi-sensor model", field="cotrain")
+        if not 0.0 <= self.evetac_dropout < 1.0:
+            raise ConfigError(
+                f"must be in [0, 1), got {self.evetac_dropout}", field="evetac_dropout"
+            )
+        if self.evetac_dropout > 0 and "evetac" not in self.sensors:  # co-training: no Evetac
+            raise ConfigError(
+                "Evetac dropout needs a model deployed with Evetac (e.g. V+G+E)",
+                field="evetac_dropout",
+            )
         for key in self.model_sensors:
             if self.model in ("mitas", "vit-cnn"):
                 widths = self.stem_widths.get(key)
@@ -199,7 +212,10 @@ class ModelConfig:
 
     def label(self) -> str:
         """E.g. ``mitas V+G co-train``."""
-        return f"{self.model} {sensors_label(self.sensors)}" + (" co-train" if self.cotrain else "")
+        drop = f" E-dropout {self.evetac_dropout:g}" if self.evetac_dropout > 0 else ""
+        return f"{self.model} {sensors_label(self.sensors)}" + (
+            " co-train" if self.cotrain else drop
+        )
 
 
 def preset(

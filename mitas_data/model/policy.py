@@ -13,6 +13,10 @@ sensors. Predictions of both halves are put back in batch order and one masked M
 is taken over the whole batch. ``deployed()`` returns the V+G policy without the Evetac branch;
 it computes exactly what the co-trained model computes when run without Evetac.
 
+Evetac dropout (``config.evetac_dropout`` p > 0, a V+G+E model; sensor masking, not the paper's
+recipe): ``loss`` encodes each sample without Evetac with probability p, the same way, and the
+policy is deployed with all its sensors.
+
 Mean prior (``config.mean_prior``, :mod:`mitas_data.model.prior`): the chunk is ``mu(C) + r``;
 ``loss`` adds the prior's masked MSE (``config.prior_weight``) to the flow-matching loss of the
 residual ``r = x1 - mu(C)`` (``mu`` detached there), and ``sample`` adds ``mu(C)`` to the
@@ -77,6 +81,19 @@ def cotrain_split(batch_size: int, *, generator: torch.Generator | None = None) 
     drop = torch.zeros(batch_size, dtype=torch.bool)
     drop[order[: batch_size // 2 + extra]] = True
     return drop
+
+
+def evetac_drop(
+    batch_size: int, config: ModelConfig, *, generator: torch.Generator | None = None
+) -> Tensor:
+    """Which samples of a training batch go without Evetac, bool (batch_size,): the co-training
+    half (:func:`cotrain_split`), or each sample with probability ``config.evetac_dropout``;
+    all False for other models. Drawn on the CPU from ``generator``."""
+    if config.cotrain:
+        return cotrain_split(batch_size, generator=generator)
+    if config.evetac_dropout > 0:
+        return torch.rand(batch_size, generator=generator) < config.evetac_dropout
+    return torch.zeros(batch_size, dtype=torch.bool)
 
 
 class MitasPolicy(nn.Module):
@@ -169,9 +186,10 @@ class MitasPolicy(nn.Module):
         """Masked flow-matching loss of one batch (scalar), plus the grasp read-out's MSE when
         the model has one and the batch holds ``grasp`` (B, k).
 
-        ``sensors`` forces one sensor subset for every sample; otherwise a co-trained model drops
-        Evetac for half the batch (``drop_evetac``, bool (B,), True = without Evetac; default
-        :func:`cotrain_split` from ``generator``) and other models use their deployed sensors.
+        ``sensors`` forces one sensor subset for every sample; otherwise a co-trained model (or
+        one with Evetac dropout) drops Evetac for some samples (``drop_evetac``, bool (B,),
+        True = without Evetac; default :func:`evetac_drop` from ``generator``) and other models
+        use their deployed sensors.
         ``noise`` (B, H, d_a) and ``t`` (B,) replace the draws from ``generator``. The trainer
         passes per-sample draws and its global batch's split, so that a batch split across
         processes sees the same draws as a whole one.
@@ -201,15 +219,17 @@ class MitasPolicy(nn.Module):
             raise DataError(f"noise {tuple(x0.shape)} / t {tuple(t.shape)} do not fit the batch")
         t = t.to(dev, x1.dtype)
         xt, u = flow_pair(x1, x0, t)
-        if sensors is None and cfg.cotrain:
-            drop = cotrain_split(b, generator=generator) if drop_evetac is None else drop_evetac
+        if sensors is None and (cfg.cotrain or cfg.evetac_dropout > 0):
+            drop = evetac_drop(b, cfg, generator=generator) if drop_evetac is None else drop_evetac
             if tuple(drop.shape) != (b,):
                 raise DataError(f"drop_evetac {tuple(drop.shape)} does not fit the batch ({b},)")
             drop = drop.to(device="cpu", dtype=torch.bool)
             pred = torch.empty_like(x1)
             mu = torch.zeros_like(x1)
             pooled = x1.new_empty(b, cfg.dim)
-            for rows, group_sensors in ((drop, cfg.sensors), (~drop, self.encoder.sensors)):
+            with_e = self.encoder.sensors
+            without_e = tuple(s for s in with_e if s != "evetac")
+            for rows, group_sensors in ((drop, without_e), (~drop, with_e)):
                 idx = rows.nonzero().squeeze(1).to(dev)
                 if idx.numel() == 0:
                     continue

@@ -69,9 +69,12 @@ def wrap(policy: MitasPolicy, env: Dist, device: torch.device) -> nn.Module:
     if env.world == 1:
         return policy
     ids = [device.index] if device.type == "cuda" else None
-    # a co-training shard may hold no sample with Evetac: its stem then gets no gradient there
+    # a co-training (or Evetac-dropout) shard may hold no sample with Evetac: its stem then
+    # gets no gradient there
+    cfg = policy.config
+    unused = cfg.cotrain or cfg.evetac_dropout > 0
     return nn.parallel.DistributedDataParallel(
-        Objective(policy), device_ids=ids, find_unused_parameters=policy.config.cotrain
+        Objective(policy), device_ids=ids, find_unused_parameters=unused
     )
 
 

@@ -1,8 +1,8 @@
 """The loss of one training step's shard: per-sample random draws and the DDP scaling.
 
 Every random draw of a step is a pure function of ``(seed, step, global position)``: the
-flow-matching noise ``x0`` and time ``t`` of each sample, and the co-training split (which
-samples of the global batch are trained without Evetac). So a global batch split across
+flow-matching noise ``x0`` and time ``t`` of each sample, and the co-training or Evetac-dropout
+split (which samples of the global batch are trained without Evetac). So a global batch split across
 ``torchrun`` processes draws exactly what one process draws for the whole batch, and the
 all-reduced gradient equals the one-process gradient.
 """
@@ -15,7 +15,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from mitas_data.model.policy import cotrain_split
+from mitas_data.model.policy import evetac_drop
 from mitas_data.training.config import TrainConfig
 from mitas_data.training.distributed import Dist, unwrap
 from mitas_data.training.sampling import step_generator
@@ -55,9 +55,9 @@ def policy_loss(
     )
     dev = batch["action"].device
     kwargs: dict[str, torch.Tensor] = {"noise": noise.to(dev), "t": t.to(dev)}
-    if cfg.cotrain:  # the global batch's split, this shard's part of it
-        split = cotrain_split(
-            config.batch_size, generator=step_generator(config.seed, step, _SALT_COTRAIN)
+    if cfg.cotrain or cfg.evetac_dropout > 0:  # the global batch's split, this shard's part
+        split = evetac_drop(
+            config.batch_size, cfg, generator=step_generator(config.seed, step, _SALT_COTRAIN)
         )
         kwargs["drop_evetac"] = split[positions.start : positions.stop]
     if not isinstance(model, nn.parallel.DistributedDataParallel):

@@ -472,3 +472,50 @@ def test_grasp_readout_trains_the_encoder_to_keep_the_quantity() -> None:
         opt.step()
         policy.update_statistics()
     assert readout_error() < 0.2 * before
+
+
+def test_evetac_dropout_is_validated_and_labelled() -> None:
+    with pytest.raises(ConfigError, match="deployed with Evetac"):
+        replace(preset("tiny", sensors="V+G"), evetac_dropout=0.5)
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ConfigError, match="evetac_dropout"):
+            replace(preset("tiny"), evetac_dropout=bad)
+    cfg = replace(preset("tiny"), evetac_dropout=0.25)
+    assert cfg.label() == "mitas V+G+E E-dropout 0.25"
+    assert cfg.model_sensors == ("wrist", "gelsight", "evetac")  # no extra branch: same weights
+
+
+def test_evetac_dropout_loss_uses_the_v_g_path_of_the_same_weights() -> None:
+    from mitas_data.model.policy import evetac_drop
+
+    cfg = replace(preset("tiny"), evetac_dropout=0.5, mean_prior=True)
+    policy = build_model(cfg)
+    perturb_zero_init(policy, seed=6)
+    b = 6
+    batch = make_batch(b, seed=3)
+    g = torch.Generator().manual_seed(2)
+    x0, t = torch.randn(b, 16, 4, generator=g), torch.rand(b, generator=g)
+    every = torch.ones(b, dtype=torch.bool)
+    dropped = policy.loss(batch, noise=x0, t=t, drop_evetac=every)
+    vg = policy.loss(batch, noise=x0, t=t, sensors=("wrist", "gelsight"))
+    assert abs(dropped.item() - vg.item()) < 1e-6
+    kept = policy.loss(batch, noise=x0, t=t, drop_evetac=~every)
+    full = policy.loss(batch, noise=x0, t=t, sensors=cfg.sensors)
+    assert abs(kept.item() - full.item()) < 1e-6 and abs(kept.item() - vg.item()) > 1e-6
+    # a drawn split: the dropped samples never see their Evetac input, the others do
+    drop = evetac_drop(b, cfg, generator=torch.Generator().manual_seed(0))
+    assert 0 < int(drop.sum()) < b
+    base = policy.loss(batch, noise=x0, t=t, drop_evetac=drop)
+    changed = dict(batch)
+    changed["evetac"] = batch["evetac"].clone()
+    changed["evetac"][drop] = torch.rand(int(drop.sum()), 1, 16, 120, 160) - 0.5
+    assert torch.equal(base, policy.loss(changed, noise=x0, t=t, drop_evetac=drop))
+    changed["evetac"][~drop] = torch.rand(int((~drop).sum()), 1, 16, 120, 160) - 0.5
+    assert not torch.equal(base, policy.loss(changed, noise=x0, t=t, drop_evetac=drop))
+    rates = [
+        float(evetac_drop(64, cfg, generator=torch.Generator().manual_seed(s)).float().mean())
+        for s in range(40)
+    ]
+    assert 0.44 < sum(rates) / len(rates) < 0.56  # each sample with probability 0.5
+    plain = preset("tiny")
+    assert not evetac_drop(8, plain, generator=torch.Generator().manual_seed(0)).any()

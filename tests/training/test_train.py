@@ -223,6 +223,38 @@ def test_cotraining_through_train_reaches_both_branches(tmp_path: Path, data: Pa
     assert not [k for k in loaded.policy.state_dict() if "evetac" in k]
 
 
+def test_evetac_dropout_through_train_deploys_every_sensor(tmp_path: Path, data: Path) -> None:
+    from mitas_data.model.policy import evetac_drop
+    from mitas_data.training.distributed import Dist
+    from mitas_data.training.objective import _SALT_COTRAIN, policy_loss
+    from mitas_data.training.sampling import step_generator
+    from tests.model.conftest import make_batch, perturb_zero_init
+
+    opts = {"model_options": {"evetac_dropout": 0.5}}
+    cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, **opts})
+    train([data], tmp_path / "drop", cfg)
+    loaded = load_run(tmp_path / "drop")  # deployed with Evetac: the same weights, no copy
+    assert loaded.sensors == ("wrist", "gelsight", "evetac")
+    assert loaded.policy.config.label() == "mitas V+G+E E-dropout 0.5"
+    # the objective drops Evetac for the samples of its (seed, step) split, and only those
+    policy = loaded.policy.train()
+    perturb_zero_init(policy, seed=3)  # 4 steps leave the zero-initialised gates near zero
+
+    def split(step: int) -> torch.Tensor:
+        return evetac_drop(4, policy.config, generator=step_generator(0, step, _SALT_COTRAIN))
+
+    step = next(s for s in range(50) if 0 < int(split(s).sum()) < 4)
+    drop, batch = split(step), make_batch(cfg.batch_size, seed=5)
+    with torch.no_grad():
+        base = policy_loss(policy, batch, cfg, step, Dist())
+        changed = dict(batch)
+        changed["evetac"] = batch["evetac"].clone()
+        changed["evetac"][drop] = -batch["evetac"][drop]
+        assert torch.equal(base, policy_loss(policy, changed, cfg, step, Dist()))
+        changed["evetac"][~drop] = -batch["evetac"][~drop]
+        assert not torch.equal(base, policy_loss(policy, changed, cfg, step, Dist()))
+
+
 def test_cotraining_split_is_half_even_for_a_batch_of_one() -> None:
     from mitas_data.model.policy import cotrain_split
     from mitas_data.training.sampling import step_generator
