@@ -199,7 +199,11 @@ def validation_loss(
     grasp: torch.Tensor | None = None,
 ) -> float:
     """Mean loss over ``val_batches`` fixed batches of the validation split (same every time);
-    ``grasp``: the split's :func:`grasp_tables` table when the model reads the grasp out."""
+    ``grasp``: the split's :func:`grasp_tables` table when the model reads the grasp out.
+
+    It is the training objective's loss: for a co-trained model or one with Evetac dropout, the
+    mix of samples with and without Evetac that training sees, not the deployed policy's loss
+    (``mitas eval RUN --data`` measures that)."""
     policy = unwrap(model)
     policy.eval()
     sampler = StepBatchSampler(
