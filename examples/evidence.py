@@ -344,6 +344,14 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
                 "key) and the demos label the back-off and re-alignment that follows.",
                 "",
             ]
+        if n.get("late_steps"):
+            lines += [
+                f"**Late reaction** (`--late-steps {n['late_steps']:g}`): after each contact "
+                f"onset the expert's last executed action is held for {n['late_steps']:g} "
+                "control steps, so a key the rim has caught is pushed on into the rim and the "
+                "demos label the expert's back-off from there.",
+                "",
+            ]
     if p.get("dagger"):
         d = p["dagger"]
         lines += [
@@ -529,6 +537,12 @@ def main(argv: list[str] | None = None) -> int:
         help="a first-approach aiming error in the demos (mitas record --aim-mm/--aim-deg)",
     )
     ap.add_argument(
+        "--late-steps",
+        type=int,
+        default=0,
+        help="a late reaction to touch in the demos (mitas record --late-steps)",
+    )
+    ap.add_argument(
         "--expert-push-mm",
         type=float,
         default=None,
@@ -555,6 +569,7 @@ def main(argv: list[str] | None = None) -> int:
     if aim and len(aim) != 2:
         ap.error("--aim takes MM,DEG")
     dart = args.noise_mm > 0 or args.noise_deg > 0 or bool(kicks) or bool(aim)
+    dart = dart or args.late_steps > 0
     noise_args: list[Any] = (
         ["--noise-mm", args.noise_mm, "--noise-deg", args.noise_deg] if dart else []
     )
@@ -568,6 +583,9 @@ def main(argv: list[str] | None = None) -> int:
     if aim:
         noise_args += ["--aim-mm", aim[0], "--aim-deg", aim[1]]
         demo_noise = {**(demo_noise or {}), "aim_mm": aim[0], "aim_deg": aim[1]}
+    if args.late_steps > 0:
+        noise_args += ["--late-steps", args.late_steps]
+        demo_noise = {**(demo_noise or {}), "late_steps": args.late_steps}
     expert_args: list[Any] = (
         [] if args.expert_push_mm is None else ["--expert-push-mm", args.expert_push_mm]
     )

@@ -91,6 +91,15 @@ def record(
     aim_deg: Annotated[
         float, typer.Option(min=0.0, help="--rig sim: the same for dyaw, in degrees per step.")
     ] = 0.0,
+    late_steps: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="--rig sim: a late reaction to touch: after each contact onset the expert's "
+            "last executed action is held for this many control steps (the demos then show "
+            "the expert backing off a key pushed on into the rim).",
+        ),
+    ] = 0,
     expert: Annotated[
         str | None,
         typer.Option(
@@ -136,10 +145,13 @@ def record(
     """
     if out.exists() and not out.is_dir():
         raise UsageError("--out is the folder for the episode files, and this is a file", path=out)
-    perturbed = any((noise_mm, noise_deg, kick_rate, kick_mm, kick_deg, aim_mm, aim_deg))
+    perturbed = any(
+        (noise_mm, noise_deg, kick_rate, kick_mm, kick_deg, aim_mm, aim_deg, late_steps)
+    )
     if rig != "sim" and perturbed:
         raise UsageError(
-            "--noise-mm, --noise-deg, --kick-* and --aim-* apply to --rig sim (the sim's expert)"
+            "--noise-mm, --noise-deg, --kick-*, --aim-* and --late-steps apply to --rig sim "
+            "(the sim's expert)"
         )
     if (rig != "sim" or policy is not None) and (expert is not None or expert_push_mm is not None):
         raise UsageError("--expert and --expert-push-mm choose the sim's demonstrating expert")
@@ -149,7 +161,8 @@ def record(
         raise UsageError("--expert-mix and --threads apply to --policy")
     if policy is not None and perturbed:
         raise UsageError(
-            "--noise-mm, --noise-deg, --kick-* and --aim-* perturb the expert, not --policy"
+            "--noise-mm, --noise-deg, --kick-*, --aim-* and --late-steps perturb the expert, "
+            "not --policy"
         )
     if rig != "sim":
         _record_rig(Path(rig), out, episodes, duration, overwrite, keys, view, task)
@@ -177,6 +190,7 @@ def record(
                 kick_deg=kick_deg,
                 aim_mm=aim_mm,
                 aim_deg=aim_deg,
+                late_steps=late_steps,
             ),
             expert_style=expert,
             expert_push_mm=expert_push_mm,

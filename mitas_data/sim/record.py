@@ -156,7 +156,13 @@ class DemoNoise:
     that misjudges where the target is until it feels it. The expert's servo (gain 0.8) then
     settles 1.25 times the offset away from its goal, so the tool often meets the target
     misaligned (a key: on the rim), and the demos label what the expert does there (a key:
-    back off, re-align), which the white noise and the kicks rarely reach."""
+    back off, re-align), which the white noise and the kicks rarely reach.
+
+    ``late_steps`` adds a late reaction to touch: at each onset of contact (the task's contact
+    force rising from 0), the executed action stays the last one executed before it for this
+    many control steps, as a hand that keeps moving until it notices the contact. A key the rim
+    has caught is then pushed on into the rim, and the demos label the expert's back-off from
+    that state, which a cloned policy that pushes on reaches and the prompt expert never does."""
 
     mm: float = 0.0  # std of the dx, dy, dz noise, mm
     deg: float = 0.0  # std of the dyaw noise, degrees
@@ -165,16 +171,20 @@ class DemoNoise:
     kick_deg: float = 0.0  # std of a kick's dyaw, degrees
     aim_mm: float = 0.0  # std of the per-episode dy, dz offset until first contact, mm per step
     aim_deg: float = 0.0  # the same for dyaw, degrees per step
+    late_steps: int = 0  # control steps the last action is held after each contact onset
 
     def __post_init__(self) -> None:
         vals: tuple[float, ...] = (self.mm, self.deg, self.kick_rate, self.kick_mm, self.kick_deg)
-        vals += (self.aim_mm, self.aim_deg)
+        vals += (self.aim_mm, self.aim_deg, self.late_steps)
         if not all(math.isfinite(v) and v >= 0 for v in vals) or self.kick_rate > 1:
             raise SimError(
                 f"demo noise must be finite and >= 0 (kick rate <= 1), got {self.mm} mm, "
                 f"{self.deg} deg, kicks {self.kick_rate} per step of {self.kick_mm} mm, "
-                f"{self.kick_deg} deg, aim {self.aim_mm} mm, {self.aim_deg} deg"
+                f"{self.kick_deg} deg, aim {self.aim_mm} mm, {self.aim_deg} deg, "
+                f"late by {self.late_steps} steps"
             )
+        if int(self.late_steps) != self.late_steps:
+            raise SimError(f"late_steps must be a whole number of steps, got {self.late_steps}")
 
     @property
     def kicks(self) -> bool:
@@ -186,7 +196,7 @@ class DemoNoise:
 
     @property
     def active(self) -> bool:
-        return self.mm > 0 or self.deg > 0 or self.kicks or self.aims
+        return self.mm > 0 or self.deg > 0 or self.kicks or self.aims or self.late_steps > 0
 
     def std(self) -> NDArray[np.float64]:
         """Per-step noise std in action units (dx, dy, dz m; dyaw rad)."""
@@ -213,6 +223,8 @@ class DemoNoise:
             }
         if self.aims:
             out |= {"demo_aim_mm": f"{self.aim_mm:g}", "demo_aim_deg": f"{self.aim_deg:g}"}
+        if self.late_steps > 0:
+            out["demo_late_steps"] = str(int(self.late_steps))
         return out
 
 
@@ -260,6 +272,11 @@ def _run_episode(
         aim = np.random.default_rng([seed, 0xA1A]).normal(0.0, dart.aim_std())
     relabel = labels is not None and act is not None
     mix = labels.expert_mix if labels is not None else 0.0
+    late = int(dart.late_steps) if dart is not None else 0
+    held: np.ndarray | None = None  # the action held after a contact onset (late reaction)
+    hold = 0  # steps it is still held
+    executed = np.zeros(4)  # the last executed action
+    touching = False
     steps = 0
     while True:
         # DAgger: the expert's action for the state, taken before the actor's step
@@ -274,11 +291,17 @@ def _run_episode(
             if aim is not None:
                 delta += aim
             label, action = action, np.clip(action + delta, -lim, lim)
+            if hold > 0 and held is not None:  # not yet reacting to the contact
+                action, hold = held, hold - 1
         elif relabel:
             action = np.clip(action, -lim, lim)
         r = env.step(action)
+        executed = np.asarray(action, np.float64)
         if aim is not None and env.task.force_n > 0.0:
             aim = None  # touched: the hand now knows where the target is
+        if late and not touching and env.task.force_n > 0.0 and hold == 0:
+            held, hold = executed.copy(), late  # the onset: keep moving for `late` steps
+        touching = env.task.force_n > 0.0
         if label is not None:
             t_action, _ = r.samples["action"][0]
             r.samples["action"][0] = (t_action, np.asarray(label, np.float64))  # the label

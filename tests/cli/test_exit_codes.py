@@ -91,6 +91,8 @@ def _table(x: Path, ep: Path, bad: Path) -> list[tuple[list[str], int, str]]:
         (["record", "--episodes", "0", "--out", str(x / "r")], 2, "--episodes"),
         (["record", "--kick-rate", "2", "--out", str(x / "r")], 2, "--kick-rate"),
         (["record", "--aim-mm", "-1", "--out", str(x / "r")], 2, "--aim-mm"),
+        (["record", "--late-steps", "-1", "--out", str(x / "r")], 2, "--late-steps"),
+        (["record", "--policy", run, "--late-steps", "4", "--out", str(x / "r")], 2, "perturb"),
         (["record", "--policy", nope, "--out", str(x / "r")], 2, "no such run"),
         (["record", "--expert-mix", "0.5", "--out", str(x / "r")], 2, "apply to --policy"),
         (["record", "--policy", run, "--noise-mm", "1", "--out", str(x / "r")], 2, "perturb"),

@@ -127,6 +127,48 @@ def test_demo_aim_is_one_offset_until_the_first_contact(tmp_path: Path) -> None:
         DemoNoise(aim_deg=-1.0)
 
 
+def test_demo_late_reaction_holds_the_last_action_after_each_contact_onset(
+    tmp_path: Path,
+) -> None:
+    """Late reaction: after each contact onset the executed action is the one executed at the
+    onset for ``late_steps`` steps (seen by a pass-through spy on the env), while the recorded
+    labels are the expert's own; where the rim caught the key the labels back off while the
+    key is still pushed on, and the expert still inserts it."""
+    from mitas_data.sim import DemoNoise, make_env
+
+    env = make_env("key_insertion", seed=0)
+    seen: list[tuple[np.ndarray, float]] = []
+    step = env.step
+
+    def spy(action: np.ndarray, **kw: bool):  # type: ignore[no-untyped-def]
+        out = step(action, **kw)
+        seen.append((np.array(action, np.float64), env.task.force_n))
+        return out
+
+    env.step = spy  # type: ignore[method-assign]
+    noise = DemoNoise(mm=0.2, deg=0.3, kick_rate=0.1, kick_mm=0.6, kick_deg=4.0, late_steps=4)
+    r = record_sim_episode(tmp_path / "late.mcap", seed=21, env=env, noise=noise)
+    with EpisodeReader(r.path) as ep:
+        labels = ep.read_actions().delta
+        extra, outcome = dict(ep.info.extra), ep.outcome or {}
+    assert r.success and extra["demo_late_steps"] == "4" and int(outcome["rim_catches"]) >= 1
+    acts = np.array([a for a, _ in seen])
+    touching = np.array([f > 0.0 for _, f in seen])
+    onsets = [i for i in range(len(seen)) if touching[i] and (i == 0 or not touching[i - 1])]
+    assert onsets
+    held = 0
+    for i in onsets:
+        if i < held:
+            continue  # an onset inside a hold does not restart it
+        for j in range(i + 1, min(i + 5, len(acts))):
+            assert np.array_equal(acts[j], acts[i]), (i, j)
+        held = i + 5
+    backed = [j for i in onsets for j in range(i + 1, i + 5) if j < len(acts)]
+    assert any(labels[j, 0] < 0 < acts[j, 0] for j in backed)  # pushed on, labelled back off
+    with pytest.raises(SimError, match="whole number"):
+        DemoNoise(late_steps=1.5)  # type: ignore[arg-type]
+
+
 def test_expert_labels_record_the_experts_action_for_the_actors_states(tmp_path: Path) -> None:
     """DAgger data: an actor drives (here one that only creeps forward), and each recorded
     action is what the expert would do in the state the actor reached (checked by replaying the
