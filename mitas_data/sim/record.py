@@ -159,7 +159,7 @@ class DemoNoise:
     back off, re-align), which the white noise and the kicks rarely reach.
 
     ``late_steps`` adds a late reaction to touch: at each onset of contact (the task's contact
-    force rising from 0), the executed action stays the last one executed before it for this
+    force rising from 0), the action executed at the onset is executed again for the next this
     many control steps, as a hand that keeps moving until it notices the contact. A key the rim
     has caught is then pushed on into the rim, and the demos label the expert's back-off from
     that state, which a cloned policy that pushes on reaches and the prompt expert never does."""
@@ -171,7 +171,7 @@ class DemoNoise:
     kick_deg: float = 0.0  # std of a kick's dyaw, degrees
     aim_mm: float = 0.0  # std of the per-episode dy, dz offset until first contact, mm per step
     aim_deg: float = 0.0  # the same for dyaw, degrees per step
-    late_steps: int = 0  # control steps the last action is held after each contact onset
+    late_steps: int = 0  # control steps the onset's action is held after each contact onset
 
     def __post_init__(self) -> None:
         vals: tuple[float, ...] = (self.mm, self.deg, self.kick_rate, self.kick_mm, self.kick_deg)

@@ -2,8 +2,8 @@
 
 Every random draw of a step is a pure function of ``(seed, step, global position)``: the
 flow-matching noise ``x0`` and time ``t`` of each sample, and the co-training or Evetac-dropout
-split (which samples of the global batch are trained without Evetac). So a global batch split across
-``torchrun`` processes draws exactly what one process draws for the whole batch, and the
+split (which samples of the global batch are trained without Evetac). So a global batch split
+across ``torchrun`` processes draws exactly what one process draws for the whole batch, and the
 all-reduced gradient equals the one-process gradient.
 """
 
