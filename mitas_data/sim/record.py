@@ -159,8 +159,8 @@ class DemoNoise:
     back off, re-align), which the white noise and the kicks rarely reach.
 
     ``late_steps`` adds a late reaction to touch: at each onset of contact (the task's contact
-    force rising from 0), the action executed at the onset is executed again for the next this
-    many control steps, as a hand that keeps moving until it notices the contact. A key the rim
+    force rising from 0), the action executed at the onset is repeated for ``late_steps`` more
+    control steps, as a hand that keeps moving until it notices the contact. A key the rim
     has caught is then pushed on into the rim, and the demos label the expert's back-off from
     that state, which a cloned policy that pushes on reaches and the prompt expert never does."""
 
