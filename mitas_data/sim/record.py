@@ -275,7 +275,6 @@ def _run_episode(
     late = int(dart.late_steps) if dart is not None else 0
     held: np.ndarray | None = None  # the action held after a contact onset (late reaction)
     hold = 0  # steps it is still held
-    executed = np.zeros(4)  # the last executed action
     touching = False
     steps = 0
     while True:
@@ -296,12 +295,12 @@ def _run_episode(
         elif relabel:
             action = np.clip(action, -lim, lim)
         r = env.step(action)
-        executed = np.asarray(action, np.float64)
-        if aim is not None and env.task.force_n > 0.0:
+        touch = env.task.force_n > 0.0
+        if aim is not None and touch:
             aim = None  # touched: the hand now knows where the target is
-        if late and not touching and env.task.force_n > 0.0 and hold == 0:
-            held, hold = executed.copy(), late  # the onset: keep moving for `late` steps
-        touching = env.task.force_n > 0.0
+        if late and touch and not touching and hold == 0:
+            held, hold = np.array(action, np.float64), late  # the onset: keep moving `late` steps
+        touching = touch
         if label is not None:
             t_action, _ = r.samples["action"][0]
             r.samples["action"][0] = (t_action, np.asarray(label, np.float64))  # the label
