@@ -238,3 +238,37 @@ def test_record_sim_chooses_the_expert_and_records_it(tmp_path: Path) -> None:
     with pytest.raises(SimError, match="one expert"):
         record_sim(tmp_path / "wipe", task="wiping", episodes=1, expert_style="steady")
     assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())
+
+
+def test_a_rollouts_recorded_actions_replayed_from_its_seed_reproduce_it(tmp_path: Path) -> None:
+    # examples/contact_trace.py reads the privileged state of rollouts by replaying them: the
+    # executed actions of a file, stepped in a fresh rig reset with the file's seed, must give
+    # back the recorded poses and outcome exactly (sensor noise included in the rig's rng);
+    # seed 21: the jittered expert catches the rim twice, then inserts the key in 42 steps
+    from mitas_data.sim import make_env
+
+    env = make_env("key_insertion", seed=0)
+    jitter = np.random.default_rng(5)  # the actor's own randomness: not in the file
+
+    def act(_: object) -> np.ndarray:
+        noise = jitter.normal(0.0, [4e-4, 1.5e-3, 2e-4, 0.02])
+        return np.asarray(env.expert_action(), np.float64) + noise
+
+    rec = record_sim_episode(
+        tmp_path / "r.mcap", task="key_insertion", seed=21, env=env, act=act, max_steps=60
+    )
+    with EpisodeReader(rec.path) as ep:
+        seed, actions, poses = int(ep.info.extra["seed"]), ep.read_actions(), ep.read_poses()
+        outcome = dict(ep.outcome or {})
+    replay = make_env("key_insertion", seed=1)
+    replay.reset(seed=seed)
+    ee = [replay.step(a).samples["ee_pose"][-1][1] for a in actions.delta]
+    assert len(ee) == len(actions.times) == rec.steps
+    np.testing.assert_allclose(np.array(ee)[:, :3], poses.position[1:], atol=1e-9)
+    assert outcome["rim_catches"] != "0"  # the rim was met: contact replays too
+    assert str(replay.task.catches) == outcome["rim_catches"]  # type: ignore[attr-defined]
+    assert replay.task.success() == rec.success
+    other = make_env("key_insertion", seed=1)
+    other.reset(seed=seed + 1)
+    moved = [other.step(a).samples["ee_pose"][-1][1] for a in actions.delta]
+    assert not np.allclose(np.array(moved)[:, :3], poses.position[1:])
