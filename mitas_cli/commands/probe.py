@@ -36,7 +36,8 @@ def probe(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
     """Probe a policy: ridge regression of each episode's in-hand pose (key_insertion: u, v mm,
-    yaw deg; wiping: u mm, tilt deg; from the sim's outcome record) from every sensor's
+    yaw deg; wiping: u mm, tilt deg; from the sim's outcome record) and of the contact force
+    at each window (N; episodes that record the sim's contact trace) from every sensor's
     normalised input, stem tokens and fused conditioning tokens, cross-validated over episodes.
     A sensor whose input scores high and whose tokens score low is one the encoder has not
     learnt to read."""

@@ -6,6 +6,10 @@ grasp GelSight must reveal: the in-hand pose of the key (``key_insertion``) or o
 training run may read them out as an auxiliary loss (``ModelConfig.grasp_targets``, reported
 apart from plain behaviour cloning). Real and converted episodes do not have them: asking for
 them there is a :class:`~mitas_data.errors.DataError` naming what is missing.
+
+Episodes recorded since the contact trace was added also hold a per-step quantity: the contact
+force on the held object at each ``/ee_pose`` sample (:data:`CONTACT_TARGET`,
+:func:`contact_forces`), which ``mitas probe`` reads per window when every episode has it.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mitas_data.episode import EpisodeReader
+from mitas_data.episode.spec import CONTACT_FORCE_KEY
 from mitas_data.errors import DataError
 
 #: Privileged per-episode quantities (``mitas.outcome`` keys) and their units, per sim task:
@@ -28,6 +33,8 @@ TARGET_SETS: dict[str, dict[str, str]] = {
 }
 #: the key-insertion set (the default of :func:`privileged_targets`)
 TARGETS: dict[str, str] = TARGET_SETS["key_insertion"]
+#: The per-window privileged quantity and its unit: the contact force at the window's time.
+CONTACT_TARGET: dict[str, str] = {CONTACT_FORCE_KEY: "N"}
 
 
 def _outcome(path: Path) -> dict[str, str]:
@@ -65,3 +72,47 @@ def privileged_targets(
         except ValueError as err:
             raise DataError(f"unreadable in-hand pose in mitas.outcome: {err}", path=path) from err
     return np.asarray(rows, np.float64).reshape(len(paths), len(keys))
+
+
+def has_contact_forces(paths: Sequence[Path]) -> bool:
+    """Whether every episode's outcome record holds the contact trace (:func:`contact_forces`)."""
+    return bool(paths) and all(CONTACT_FORCE_KEY in _outcome(p) for p in paths)
+
+
+def contact_forces(path: Path) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """(times ns, contact force N) at each ``/ee_pose`` sample of a sim episode, from its
+    outcome record's ``contact_force_n``; a clear error when the trace is missing or does not
+    match the poses."""
+    with EpisodeReader(path) as ep:
+        outcome = dict(ep.outcome or {})
+        times = ep.read_poses().times
+    text = outcome.get(CONTACT_FORCE_KEY)
+    if text is None:
+        raise DataError(
+            f"no privileged {CONTACT_FORCE_KEY} in the mitas.outcome record",
+            path=path,
+            hint="needs episodes recorded in the simulated rig by this version, which log "
+            "the contact force at each pose; real and converted episodes do not have it",
+        )
+    try:
+        forces = np.array([float(v) for v in text.split(",")], np.float64)
+    except ValueError as err:
+        msg = f"unreadable {CONTACT_FORCE_KEY} in mitas.outcome: {err}"
+        raise DataError(msg, path=path) from err
+    if len(forces) != len(times):
+        raise DataError(
+            f"{CONTACT_FORCE_KEY} holds {len(forces)} values for {len(times)} poses",
+            path=path,
+            stream="ee_pose",
+        )
+    return np.asarray(times, np.int64), forces
+
+
+def force_at(
+    trace: tuple[NDArray[np.int64], NDArray[np.float64]], time_ns: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """The traced contact force (N) at each of ``time_ns``: the value of the last pose at or
+    before it (0 before the first)."""
+    times, forces = trace
+    i = np.searchsorted(times, np.asarray(time_ns, np.int64), side="right") - 1
+    return np.where(i >= 0, forces[np.clip(i, 0, None)], 0.0)

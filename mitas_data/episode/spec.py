@@ -97,6 +97,9 @@ CALIBRATION_RECORD: Final = "mitas.calibration"
 #: Written when the episode ends: ``success`` ("true", "false" or "unknown"), ``duration_s``,
 #: ``dropped.<stream>`` counts; ``recover`` writes ``recovered`` = "true".
 OUTCOME_RECORD: Final = "mitas.outcome"
+#: Outcome key of simulated-rig episodes: the contact force on the held object (N) at each
+#: ``/ee_pose`` sample, comma-separated, one value per pose (privileged: read by ``mitas probe``).
+CONTACT_FORCE_KEY: Final = "contact_force_n"
 
 #: Attachments holding the no-contact reference frames (PNG, lossless).
 GELSIGHT_REFERENCE: Final = "gelsight_reference.png"

@@ -15,7 +15,11 @@ the grasp that GelSight must reveal) is regressed from three levels of each of t
 Each is a ridge regression cross-validated over episodes (:func:`~mitas_data.functional.probe.
 ridge_cv`), reported as held-out R² and rms error. High ``input`` and low ``stem`` means the
 encoder has not learnt to read the quantity; high ``tokens`` with a failing policy means the
-head does not use it. Contact state is not probed: episodes do not record it.
+head does not use it.
+
+Contact state: when every episode holds the sim's contact trace (the contact force at each
+logged pose, :data:`~mitas_data.data.privileged.CONTACT_TARGET`; recorded by the sim since it
+was added), ``contact_force_n`` (N) is probed as well, per window, at the window's time.
 """
 
 from __future__ import annotations
@@ -31,7 +35,16 @@ import torch
 import torch.nn.functional as F
 
 from mitas_data.data.dataset import WindowDataset, find_episodes, to_model_batch
-from mitas_data.data.privileged import TARGET_SETS, TARGETS, privileged_targets, targets_of
+from mitas_data.data.privileged import (
+    CONTACT_TARGET,
+    TARGET_SETS,
+    TARGETS,
+    contact_forces,
+    force_at,
+    has_contact_forces,
+    privileged_targets,
+    targets_of,
+)
 from mitas_data.evaluation.runs import load_run
 from mitas_data.functional.probe import ProbeScore, ridge_cv
 from mitas_data.model.encoder import MitasEncoder
@@ -113,6 +126,9 @@ def probe_run(
     paths = find_episodes(list(data))
     targets = targets_of(paths)
     truth = privileged_targets(paths, targets)
+    traces = {p: contact_forces(p) for p in paths} if has_contact_forces(paths) else None
+    if traces is not None:
+        targets = {**targets, **CONTACT_TARGET}
     ds = WindowDataset(paths, sensors=loaded.sensors, config=loaded.window, stats=loaded.stats)
     target_of = {p: truth[i] for i, p in enumerate(paths)}
     rows = window_rows(ds, windows_per_episode)
@@ -135,7 +151,15 @@ def probe_run(
                 feats[(s, "tokens")].append(tokens[:, modality == s].flatten(1).cpu().numpy())
             episodes = batch["episode"].numpy()
             groups.append(episodes)
-            ys.append(np.stack([target_of[ds.episodes[int(e)]] for e in episodes]))
+            y_batch = np.stack([target_of[ds.episodes[int(e)]] for e in episodes])
+            if traces is not None:  # the contact force at each window's time
+                t_ns = batch["time_ns"].numpy()
+                force = [
+                    force_at(traces[ds.episodes[int(e)]], t_ns[k : k + 1])[0]
+                    for k, e in enumerate(episodes)
+                ]
+                y_batch = np.column_stack([y_batch, force])
+            ys.append(y_batch)
             if progress:
                 progress(min(len(rows), b0 + batch_size), len(rows))
     g, y = np.concatenate(groups), np.concatenate(ys)

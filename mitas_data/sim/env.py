@@ -62,6 +62,7 @@ class SimEnv:
         self._seeds = np.random.SeedSequence(seed)
         self._obj_top = float(self.task.mesh().bounds[1, 2])
         self._started = False
+        self._forces: list[float] = []  # contact force (N) at each /ee_pose sample
 
     # --- properties ---------------------------------------------------------------------------
     @property
@@ -88,6 +89,12 @@ class SimEnv:
     def metrics(self) -> dict[str, str]:
         """Task figures (text) for the episode's outcome record."""
         return self.task.metrics()
+
+    def contact_forces(self) -> list[float]:
+        """The external contact force (N) on the held object at each logged pose of this
+        episode so far (the reset's, then one per control step): privileged, as the in-hand
+        pose (``contact_force_n`` of the outcome record, read by ``mitas probe``)."""
+        return list(self._forces)
 
     # --- time -------------------------------------------------------------------------------
     def _step_t(self, k: int) -> int:
@@ -123,6 +130,7 @@ class SimEnv:
         self._height_pose = st.in_hand
         self._evetac.reset(st, self._tick_t(0))
         self._started = True
+        self._forces = []
         out: Samples = {name: [] for name in STREAM_NAMES}
         out["wrist"].append((self._tick_t(0), self._render_wrist(st)))
         self._log_pose(out, self._step_t(0), st)
@@ -204,6 +212,7 @@ class SimEnv:
             raise SimError("episode is done; call reset()", time_ns=self.t_ns)
 
     def _log_pose(self, out: Samples, t: int, st: Tick) -> None:
+        self._forces.append(float(st.force_n))
         x, y, z, yaw = st.ee
         out["ee_pose"].append((t, np.array([x / 1000.0, y / 1000.0, z / 1000.0, yaw])))
         width = self.config.gripper_width_mm / 1000.0

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo, partial_path
+from mitas_data.episode.spec import CONTACT_FORCE_KEY
 from mitas_data.errors import InterruptedByUserError, OutputExistsError, SimError
 from mitas_data.sim.config import SimConfig
 from mitas_data.sim.env import Samples, SimEnv, StepResult, make_env
@@ -373,7 +374,10 @@ def record_sim_episode(
     ) as w:
         success, steps, n_events = _run_episode(env, w, ep_seed, act, max_steps, noise, labels)
         metrics = env.metrics()
-        w.set_outcome(success=success, extra={**metrics, "steps": str(steps)})
+        forces = ",".join(f"{f:.3g}" for f in env.contact_forces())  # N, one per /ee_pose
+        w.set_outcome(
+            success=success, extra={**metrics, "steps": str(steps), CONTACT_FORCE_KEY: forces}
+        )
         counts = dict(w.counts)
     out = Path(path)
     return RecordResult(

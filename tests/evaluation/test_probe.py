@@ -6,12 +6,15 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mitas_cli.main import main
+from mitas_data.data.privileged import CONTACT_TARGET, contact_forces, force_at
+from mitas_data.episode import EpisodeReader
 from mitas_data.errors import DataError
 from mitas_data.evaluation.probe import LEVELS, TARGETS, probe_run
-from mitas_data.sim import record_sim
+from mitas_data.sim import make_env, record_sim
 from mitas_data.training.config import TrainConfig
 from mitas_data.training.loop import train
 from tests.episode.conftest import write_synthetic
@@ -39,7 +42,7 @@ def test_probe_scores_every_sensor_and_level(
     for levels in report.scores.values():
         assert tuple(levels) == LEVELS
         for by_target in levels.values():
-            assert tuple(by_target) == tuple(TARGETS)
+            assert tuple(by_target) == (*TARGETS, "contact_force_n")  # the trace: per window
             assert all(math.isfinite(v.r2) and v.rms >= 0 and v.std > 0 for v in by_target.values())
     saved = json.loads((tmp_path / "p.json").read_text())
     assert saved["scores"]["gelsight"]["input"]["in_hand_yaw_deg"]["r2"] == pytest.approx(
@@ -85,6 +88,46 @@ def test_wiping_episodes_probe_the_erasers_in_hand_pose(
     record_sim(tmp_path / "wipe", task="wiping", episodes=4, seed=5)
     monkeypatch.setenv("MITAS_CACHE_DIR", str(tmp_path / "cache"))
     report = probe_run(run, [tmp_path / "wipe"], windows_per_episode=3, folds=2)
-    assert report.targets == TARGET_SETS["wiping"]
-    assert tuple(report.scores["gelsight"]["input"]) == ("in_hand_u_mm", "in_hand_tilt_deg")
-    assert report.to_json()["targets"] == {"in_hand_u_mm": "mm", "in_hand_tilt_deg": "deg"}
+    assert report.targets == {**TARGET_SETS["wiping"], **CONTACT_TARGET}
+    assert tuple(report.scores["gelsight"]["input"]) == (
+        "in_hand_u_mm",
+        "in_hand_tilt_deg",
+        "contact_force_n",
+    )
+    assert report.to_json()["targets"] == {
+        "in_hand_u_mm": "mm",
+        "in_hand_tilt_deg": "deg",
+        "contact_force_n": "N",
+    }
+
+
+def test_the_contact_trace_is_the_sims_force_at_each_pose(
+    sim_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """The per-window target: the contact force the sim had at each logged pose, stepped
+    again here independently, and looked up at a window's time (last pose at or before it)."""
+    eps, _ = sim_run
+    first = sorted(eps.glob("*.mcap"))[0]
+    times, forces = contact_forces(first)
+    with EpisodeReader(first) as ep:
+        seed, n_poses = int(ep.info.extra["seed"]), ep.streams["ee_pose"].count
+    env = make_env("key_insertion", seed=0)
+    env.reset(seed=seed)
+    again = [env.task.force_n]
+    done = False
+    while not done:
+        done = env.step(env.expert_action()).done
+        again.append(env.task.force_n)
+    assert len(forces) == len(times) == n_poses == len(again)
+    np.testing.assert_allclose(forces, again, rtol=1e-2, atol=1e-3)  # written to 3 digits
+    assert forces[0] == 0.0 and forces[-1] > 0.0  # free at the reset, pushing in at the end
+    mid = (times[3] + times[4]) // 2
+    assert force_at((times, forces), np.array([times[0] - 1, times[3], mid])).tolist() == [
+        0.0,
+        forces[3],
+        forces[3],
+    ]
+    real = write_synthetic(tmp_path / "real.mcap", duration_s=1.0).path
+    with pytest.raises(DataError, match="contact_force_n") as err:
+        contact_forces(real)
+    assert err.value.path == real
