@@ -9,7 +9,8 @@ them there is a :class:`~mitas_data.errors.DataError` naming what is missing.
 
 Episodes recorded since the contact trace was added also hold a per-step quantity: the contact
 force on the held object at each ``/ee_pose`` sample (:data:`CONTACT_TARGET`,
-:func:`contact_forces`), which ``mitas probe`` reads per window when every episode has it.
+:func:`contact_forces`, :func:`contact_traces`), which ``mitas probe`` reads per window when
+every episode has it.
 """
 
 from __future__ import annotations
@@ -74,26 +75,42 @@ def privileged_targets(
     return np.asarray(rows, np.float64).reshape(len(paths), len(keys))
 
 
-def has_contact_forces(paths: Sequence[Path]) -> bool:
-    """Whether every episode's outcome record holds the contact trace (:func:`contact_forces`)."""
-    return bool(paths) and all(CONTACT_FORCE_KEY in _outcome(p) for p in paths)
-
-
 def contact_forces(path: Path) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """(times ns, contact force N) at each ``/ee_pose`` sample of a sim episode, from its
     outcome record's ``contact_force_n``; a clear error when the trace is missing or does not
     match the poses."""
-    with EpisodeReader(path) as ep:
-        outcome = dict(ep.outcome or {})
-        times = ep.read_poses().times
-    text = outcome.get(CONTACT_FORCE_KEY)
-    if text is None:
+    trace = _read_trace(path)
+    if trace is None:
         raise DataError(
             f"no privileged {CONTACT_FORCE_KEY} in the mitas.outcome record",
             path=path,
             hint="needs episodes recorded in the simulated rig by this version, which log "
             "the contact force at each pose; real and converted episodes do not have it",
         )
+    return trace
+
+
+def contact_traces(
+    paths: Sequence[Path],
+) -> dict[Path, tuple[NDArray[np.int64], NDArray[np.float64]]] | None:
+    """Every episode's contact trace (:func:`contact_forces`), each file read once; None when
+    any episode lacks it (real, converted or older sim episodes)."""
+    out = {}
+    for p in paths:
+        trace = _read_trace(p)
+        if trace is None:
+            return None
+        out[p] = trace
+    return out or None
+
+
+def _read_trace(path: Path) -> tuple[NDArray[np.int64], NDArray[np.float64]] | None:
+    """The episode's contact trace; None when its outcome record has none."""
+    with EpisodeReader(path) as ep:
+        text = dict(ep.outcome or {}).get(CONTACT_FORCE_KEY)
+        if text is None:
+            return None
+        times = ep.read_poses().times
     try:
         forces = np.array([float(v) for v in text.split(",")], np.float64)
     except ValueError as err:

@@ -39,9 +39,8 @@ from mitas_data.data.privileged import (
     CONTACT_TARGET,
     TARGET_SETS,
     TARGETS,
-    contact_forces,
+    contact_traces,
     force_at,
-    has_contact_forces,
     privileged_targets,
     targets_of,
 )
@@ -126,7 +125,7 @@ def probe_run(
     paths = find_episodes(list(data))
     targets = targets_of(paths)
     truth = privileged_targets(paths, targets)
-    traces = {p: contact_forces(p) for p in paths} if has_contact_forces(paths) else None
+    traces = contact_traces(paths)
     if traces is not None:
         targets = {**targets, **CONTACT_TARGET}
     ds = WindowDataset(paths, sensors=loaded.sensors, config=loaded.window, stats=loaded.stats)
@@ -153,11 +152,10 @@ def probe_run(
             groups.append(episodes)
             y_batch = np.stack([target_of[ds.episodes[int(e)]] for e in episodes])
             if traces is not None:  # the contact force at each window's time
-                t_ns = batch["time_ns"].numpy()
-                force = [
-                    force_at(traces[ds.episodes[int(e)]], t_ns[k : k + 1])[0]
-                    for k, e in enumerate(episodes)
-                ]
+                t_ns, force = batch["time_ns"].numpy(), np.zeros(len(episodes))
+                for e in np.unique(episodes):
+                    mine = episodes == e
+                    force[mine] = force_at(traces[ds.episodes[int(e)]], t_ns[mine])
                 y_batch = np.column_stack([y_batch, force])
             ys.append(y_batch)
             if progress:
