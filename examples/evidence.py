@@ -349,7 +349,13 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
                 f"**Late reaction** (`--late-steps {n['late_steps']:g}`): after each contact "
                 f"onset the expert's last executed action is held for {n['late_steps']:g} "
                 "control steps, so a key the rim has caught is pushed on into the rim and the "
-                "demos label the expert's back-off from there.",
+                "demos label the expert's back-off from there."
+                + (
+                    " Only the onset's press is held (`--late-press`): no sideways or yaw "
+                    "motion until the reaction."
+                    if n.get("late_press")
+                    else ""
+                ),
                 "",
             ]
     if p.get("dagger"):
@@ -543,6 +549,11 @@ def main(argv: list[str] | None = None) -> int:
         help="a late reaction to touch in the demos (mitas record --late-steps)",
     )
     ap.add_argument(
+        "--late-press",
+        action="store_true",
+        help="hold only the press in the late reaction (mitas record --late-press)",
+    )
+    ap.add_argument(
         "--expert-push-mm",
         type=float,
         default=None,
@@ -586,6 +597,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.late_steps > 0:
         noise_args += ["--late-steps", args.late_steps]
         demo_noise = {**(demo_noise or {}), "late_steps": args.late_steps}
+        if args.late_press:
+            noise_args += ["--late-press"]
+            demo_noise["late_press"] = 1.0
     expert_args: list[Any] = (
         [] if args.expert_push_mm is None else ["--expert-push-mm", args.expert_push_mm]
     )

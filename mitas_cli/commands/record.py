@@ -100,6 +100,15 @@ def record(
             "the expert backing off a key pushed on into the rim).",
         ),
     ] = 0,
+    late_press: Annotated[
+        bool,
+        typer.Option(
+            "--late-press",
+            help="--late-steps: hold only the onset action's advance (the press), with no "
+            "sideways or yaw motion until the reaction (the repeated full step otherwise sweeps "
+            "a caught key across the lock face).",
+        ),
+    ] = False,
     expert: Annotated[
         str | None,
         typer.Option(
@@ -145,8 +154,9 @@ def record(
     """
     if out.exists() and not out.is_dir():
         raise UsageError("--out is the folder for the episode files, and this is a file", path=out)
-    perturbed = any(
-        (noise_mm, noise_deg, kick_rate, kick_mm, kick_deg, aim_mm, aim_deg, late_steps)
+    perturbed = (
+        any((noise_mm, noise_deg, kick_rate, kick_mm, kick_deg, aim_mm, aim_deg, late_steps))
+        or late_press
     )
     if rig != "sim" and perturbed:
         raise UsageError(
@@ -191,6 +201,7 @@ def record(
                 aim_mm=aim_mm,
                 aim_deg=aim_deg,
                 late_steps=late_steps,
+                late_press=late_press,
             ),
             expert_style=expert,
             expert_push_mm=expert_push_mm,

@@ -163,7 +163,12 @@ class DemoNoise:
     force rising from 0), the action executed at the onset is repeated for ``late_steps`` more
     control steps, as a hand that keeps moving until it notices the contact. A key the rim
     has caught is then pushed on into the rim, and the demos label the expert's back-off from
-    that state, which a cloned policy that pushes on reaches and the prompt expert never does."""
+    that state, which a cloned policy that pushes on reaches and the prompt expert never does.
+    With ``late_press`` only the onset action's advance along the task's ``press_axis`` (a
+    key: into the wall) is held, without sideways, vertical or yaw motion, until the reaction:
+    the hand keeps pressing where it touched, and its sideways correction, itself a reaction,
+    waits as well (repeating the onset's full servo step
+    instead sweeps the tip ``late_steps`` times its correction sideways across the lock face)."""
 
     mm: float = 0.0  # std of the dx, dy, dz noise, mm
     deg: float = 0.0  # std of the dyaw noise, degrees
@@ -173,6 +178,7 @@ class DemoNoise:
     aim_mm: float = 0.0  # std of the per-episode dy, dz offset until first contact, mm per step
     aim_deg: float = 0.0  # the same for dyaw, degrees per step
     late_steps: int = 0  # control steps the onset's action is held after each contact onset
+    late_press: bool = False  # hold only the onset's press along the task's press_axis
 
     def __post_init__(self) -> None:
         vals: tuple[float, ...] = (self.mm, self.deg, self.kick_rate, self.kick_mm, self.kick_deg)
@@ -186,6 +192,8 @@ class DemoNoise:
             )
         if int(self.late_steps) != self.late_steps:
             raise SimError(f"late_steps must be a whole number of steps, got {self.late_steps}")
+        if self.late_press and self.late_steps == 0:
+            raise SimError("late_press holds the press of a late reaction: give late_steps > 0")
 
     @property
     def kicks(self) -> bool:
@@ -226,6 +234,8 @@ class DemoNoise:
             out |= {"demo_aim_mm": f"{self.aim_mm:g}", "demo_aim_deg": f"{self.aim_deg:g}"}
         if self.late_steps > 0:
             out["demo_late_steps"] = str(int(self.late_steps))
+            if self.late_press:
+                out["demo_late_hold"] = "press"
         return out
 
 
@@ -301,6 +311,8 @@ def _run_episode(
             aim = None  # touched: the hand now knows where the target is
         if late and touch and not touching and hold == 0:
             held, hold = np.array(action, np.float64), late  # the onset: keep moving `late` steps
+            if dart is not None and dart.late_press:  # keep pressing into what it touched;
+                held = env.task.press_action(held)  # the sideways servo waits too
         touching = touch
         if label is not None:
             t_action, _ = r.samples["action"][0]
@@ -365,6 +377,8 @@ def record_sim_episode(
             **(extra or {}),
         },
     )
+    if noise is not None and noise.late_press and env.task.press_axis is None:
+        raise SimError(f"task {env.task.name!r} defines no press direction for a late press")
     with EpisodeWriter(
         path,
         info=info,

@@ -169,6 +169,53 @@ def test_demo_late_reaction_holds_the_last_action_after_each_contact_onset(
         DemoNoise(late_steps=1.5)  # type: ignore[arg-type]
 
 
+def test_a_late_press_holds_only_the_onsets_advance(tmp_path: Path) -> None:
+    """``late_press``: after a contact onset one action is executed while held, with no dyaw
+    (a spy on the env); it moves the hand into the wall only (no sideways or vertical command:
+    the EE's y and z move by the rim's friction alone), and the episode says so in its
+    metadata; without late steps, or on a task with no press direction, it is refused."""
+    from mitas_data.sim import DemoNoise, make_env
+
+    env = make_env("key_insertion", seed=0)
+    seen: list[tuple[np.ndarray, float, float]] = []
+    step = env.step
+
+    def spy(action: np.ndarray, **kw: bool):  # type: ignore[no-untyped-def]
+        out = step(action, **kw)
+        seen.append((np.array(action, np.float64), env.task.force_n, env.task.ee[1]))
+        return out
+
+    env.step = spy  # type: ignore[method-assign]
+    kw = dict(mm=0.2, deg=0.3, kick_rate=0.1, kick_mm=0.6, kick_deg=4.0, late_steps=4)
+    r = record_sim_episode(
+        tmp_path / "press.mcap", seed=21, env=env, noise=DemoNoise(**kw, late_press=True)
+    )
+    with EpisodeReader(r.path) as ep:
+        extra = dict(ep.info.extra)
+    assert r.success and extra["demo_late_hold"] == "press"
+    acts = np.array([a for a, _, _ in seen])
+    touching = np.array([f > 0.0 for _, f, _ in seen])
+    onset = next(i for i in range(len(seen)) if touching[i])
+    held = acts[onset + 1]
+    assert held[3] == 0.0 and held[0] > 0.0
+    for j in range(onset + 2, onset + 5):
+        assert np.array_equal(acts[j], held), (onset, j, acts[j])
+    lateral = [y for _, _, y in seen[onset + 1 : onset + 5]]
+    assert np.ptp(lateral) < 0.05, lateral  # mm (it moved 0.26 mm per step along the tool axis)
+    with pytest.raises(SimError, match="late_steps"):
+        DemoNoise(late_press=True)
+    wipe = make_env("wiping", seed=0)
+    with pytest.raises(SimError, match="press direction"):
+        record_sim_episode(
+            tmp_path / "w.mcap",
+            task="wiping",
+            seed=1,
+            env=wipe,
+            noise=DemoNoise(late_steps=2, late_press=True),
+        )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["press.mcap"]  # nothing left behind
+
+
 def test_expert_labels_record_the_experts_action_for_the_actors_states(tmp_path: Path) -> None:
     """DAgger data: an actor drives (here one that only creeps forward), and each recorded
     action is what the expert would do in the state the actor reached (checked by replaying the

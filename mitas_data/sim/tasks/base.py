@@ -93,6 +93,9 @@ class Task(ABC):
     #: itself is hidden from the camera (SIM.md), so the randomised in-hand pose and its shear
     #: reach a policy only through the tactile sensors.
     nominal_in_hand: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: World direction (unit x, y, z) in which the held object presses into what it touches,
+    #: for a late reaction that keeps pressing (``DemoNoise.late_press``); None: not defined.
+    press_axis: tuple[float, float, float] | None = None
 
     def __init__(self, *, grip_n: float, dt_s: float, grasp: GraspConfig | None = None) -> None:
         self.grasp = grasp or GraspConfig()
@@ -197,6 +200,18 @@ class Task(ABC):
     def approach(cur: float, goal: float, gain: float, limit: float) -> float:
         """Proportional step towards ``goal`` clipped to ``limit``."""
         return max(-limit, min(limit, gain * (goal - cur)))
+
+    def press_action(self, action: np.ndarray) -> np.ndarray:
+        """The part of an EE-frame ``action`` (dx, dy, dz, dyaw) that presses along
+        ``press_axis`` (the same units, EE frame, no dyaw)."""
+        if self.press_axis is None:
+            raise SimError(f"task {self.name!r} defines no press direction for a late press")
+        yaw = self.ee[3]
+        wx, wy = rot(yaw, float(action[0]), float(action[1]))
+        n = np.asarray(self.press_axis, np.float64)
+        along = float(np.dot([wx, wy, float(action[2])], n))
+        px, py = rot(-yaw, along * n[0], along * n[1])
+        return np.array([px, py, along * n[2], 0.0])
 
     def ee_action(
         self,

@@ -267,6 +267,7 @@ class KeyInsertion(Task):
     #: re-aims per attempt): 100 % success itself, but the same observation maps to different
     #: actions by phase, and the same MLP clones it only to 62/100 even with the exact grasp.
     expert_style = "steady"
+    press_axis = (1.0, 0.0, 0.0)  # into the wall, along the keyway
     #: The feedback experts' advance per step with the blade in the keyway, mm (the arm's
     #: impedance turns it into the push: 0.89 N per mm of command beyond the pose it reached).
     expert_push_mm = 2.0
