@@ -5,6 +5,7 @@ Set ``MITAS_DEBUG=1`` to see the full traceback of an error.
 
 from __future__ import annotations
 
+import errno
 import os
 import sys
 import warnings
@@ -121,7 +122,29 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         err_console.print("[yellow]interrupted[/]")
         return 130
+    except BrokenPipeError:
+        raise  # `mitas info | head`: the reader left; not a failure of the command
+    except OSError as err:  # the machine, not the data: a full disk, a permission, a lost mount
+        if debug:
+            raise
+        where = f"{err.filename}: " if err.filename else ""
+        err_console.print(
+            f"[bold red]error:[/] {escape(where + (err.strerror or str(err)))}", highlight=False
+        )
+        if err.errno in (errno.ENOSPC, errno.EDQUOT):
+            err_console.print(f"[dim]hint:[/] {escape(_disk_full_hint())}", highlight=False)
+        return 1
     return 0
+
+
+def _disk_full_hint() -> str:
+    from mitas_data.data.cache import default_cache_dir
+
+    return (
+        f"free disk space; the window cache ({default_cache_dir()}) may be deleted (it is "
+        "rebuilt on demand) or moved to a larger disk with MITAS_CACHE_DIR, and it keeps at "
+        "most 50 GiB (WindowDataset's cache_max_bytes)"
+    )
 
 
 if __name__ == "__main__":

@@ -149,3 +149,34 @@ def test_exit_codes_over_every_command(tmp_path: Path, capsys: pytest.CaptureFix
         assert needle in " ".join(text.split()) and "Traceback" not in text, (args, text)
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
     assert (tmp_path / "taken.rrd").read_bytes() == b"keep me"
+
+
+def test_a_full_disk_is_one_message_naming_the_path_and_the_cache(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The disk fills while the window cache is built (injected at the OS call): one error line
+    naming the folder and the OS's reason, a hint naming the cache and how to move it, exit 1,
+    no traceback, and no half-built entry left in the cache."""
+    import errno
+    import os
+
+    from tests.episode.conftest import write_synthetic
+
+    ep = write_synthetic(tmp_path / "ep.mcap", duration_s=0.5).path
+    cache = tmp_path / "cache"
+    mkdir = Path.mkdir
+
+    def full(self: Path, *args: object, **kw: object) -> None:
+        if self.name.startswith(".tmp-"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self))
+        mkdir(self, *args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(Path, "mkdir", full)
+    monkeypatch.setenv("MITAS_CACHE_DIR", str(cache))
+    code = main(["windows", str(ep)])
+    err = capsys.readouterr().err.replace("\n", " ")
+    assert code == 1, err
+    assert f"error: {cache}/.tmp-" in err and "No space left on device" in err, err
+    assert f"hint: free disk space; the window cache ({cache})" in err and "MITAS_CACHE_DIR" in err
+    assert "Traceback" not in err
+    assert list(cache.iterdir()) == []
