@@ -158,6 +158,8 @@ def record(
         any((noise_mm, noise_deg, kick_rate, kick_mm, kick_deg, aim_mm, aim_deg, late_steps))
         or late_press
     )
+    if late_press and not late_steps:
+        raise UsageError("--late-press holds the press of a late reaction: give --late-steps N")
     if rig != "sim" and perturbed:
         raise UsageError(
             "--noise-mm, --noise-deg, --kick-*, --aim-* and --late-steps apply to --rig sim "

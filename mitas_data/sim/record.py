@@ -167,8 +167,8 @@ class DemoNoise:
     With ``late_press`` only the onset action's advance along the task's ``press_axis`` (a
     key: into the wall) is held, without sideways, vertical or yaw motion, until the reaction:
     the hand keeps pressing where it touched, and its sideways correction, itself a reaction,
-    waits as well (repeating the onset's full servo step
-    instead sweeps the tip ``late_steps`` times its correction sideways across the lock face)."""
+    waits as well. (Repeating the onset's full action instead repeats its sideways servo step
+    too, which sweeps a caught key across the lock face, often into the keyway.)"""
 
     mm: float = 0.0  # std of the dx, dy, dz noise, mm
     deg: float = 0.0  # std of the dyaw noise, degrees

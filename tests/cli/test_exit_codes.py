@@ -56,6 +56,7 @@ def test_user_facing_names_in_messages(tmp_path: Path, capsys: pytest.CaptureFix
         (["windows", str(ep), "--window-ms", "-5"], "--window-ms"),  # not 'window_ns'
         (["record", "--out", str(notes)], "folder for the episode files"),  # not a .partial
         (["convert", str(ep), "--inspect"], "is a mitas episode already"),  # not 'ros2'
+        (["record", "--out", str(tmp_path / "demos"), "--late-press"], "--late-steps"),
     ]
     for args, needle in cases:
         code = main(args)
@@ -64,7 +65,9 @@ def test_user_facing_names_in_messages(tmp_path: Path, capsys: pytest.CaptureFix
         assert code == 2 or (args[0] == "convert" and code == 1), (args, code, text)
         assert needle in text and "Traceback" not in text, (args, text)
         assert "window_ns" not in text and ".partial" not in text and "ros2" not in text
+        assert "late_steps" not in text
     assert notes.read_text() == "my notes"
+    assert not (tmp_path / "demos").exists()
 
 
 def _table(x: Path, ep: Path, bad: Path) -> list[tuple[list[str], int, str]]:
