@@ -78,10 +78,21 @@ def check_run(out: Path, config: TrainConfig, *, resume: bool, force: bool) -> N
         raise UsageError("nothing to resume: the folder holds no run", path=out)
 
 
-def begin_run(out: Path, config: TrainConfig, *, resume: bool) -> None:
-    """Write the run's configuration (after the data opened); a fresh run clears old files."""
+def begin_run(out: Path, config: TrainConfig, *, resume: bool, from_step: int = 0) -> None:
+    """Write the run's configuration (after the data opened); a fresh run clears old files. A
+    resumed run continues from its checkpoint at ``from_step``: the ``metrics.jsonl`` records of
+    later steps (written before the interruption, past the last checkpoint) are dropped, since
+    those steps run again."""
     cfg_path = out / CONFIG_FILE
     if resume:
+        metrics = out / METRICS_FILE
+        if metrics.exists():
+            lines = metrics.read_text().splitlines(keepends=True)
+            kept = [ln for ln in lines if ln.strip() and json.loads(ln)["step"] <= from_step]
+            if len(kept) != len(lines):
+                tmp = metrics.with_name(METRICS_FILE + ".tmp")
+                tmp.write_text("".join(kept))
+                os.replace(tmp, metrics)
         return
     shutil.rmtree(out / "checkpoints", ignore_errors=True)
     shutil.rmtree(out / "tensorboard", ignore_errors=True)
@@ -347,7 +358,7 @@ def train(
             hint="resume with the same episode files, or start a new run",
         )
     if env.main:
-        begin_run(out, config, resume=resume)
+        begin_run(out, config, resume=resume, from_step=ckpt.step if ckpt else 0)
         train_ds.stats.save(out / STATS_FILE)
     env.barrier()
     torch.manual_seed(config.seed)

@@ -65,6 +65,27 @@ def test_resume_equals_uninterrupted(tmp_path: Path, data: Path) -> None:
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_resume_past_the_last_checkpoint_keeps_one_record_per_step(
+    tmp_path: Path, data: Path
+) -> None:
+    """Interrupted after step 3, with the last checkpoint at step 2: the resumed run runs step 3
+    again, and metrics.jsonl holds each step once, as the uninterrupted run's."""
+    train([data], tmp_path / "whole", CFG)
+
+    def stop_at_3(m) -> None:  # type: ignore[no-untyped-def]
+        if m.step == 3:
+            raise StopError
+
+    with pytest.raises(StopError):
+        train([data], tmp_path / "cut", CFG, on_step=stop_at_3)
+    assert load_checkpoint(tmp_path / "cut").step == 2
+    assert len(losses(tmp_path / "cut")) == 3  # step 3 was logged before the interruption
+    train([data], tmp_path / "cut", CFG, resume=True)
+    steps = [json.loads(ln)["step"] for ln in (tmp_path / "cut" / "metrics.jsonl").open()]
+    assert steps == [1, 2, 3, 4]
+    assert losses(tmp_path / "cut") == losses(tmp_path / "whole")
+
+
 def test_checkpoint_holds_config_stats_and_fingerprint(tmp_path: Path, data: Path) -> None:
     r = train([data], tmp_path / "run", CFG)
     ck = load_checkpoint(tmp_path / "run")
