@@ -50,6 +50,13 @@ class TrainConfig:
     window: dict[str, Any] = field(default_factory=dict)  # WindowConfig overrides
     #: ModelConfig overrides on top of the preset, e.g. {mean_prior = true, fusion_depth = 1}
     model_options: dict[str, Any] = field(default_factory=dict)
+    #: Evetac augmentation in training (validation and deployment see the windows as they
+    #: are): each event (a non-zero pixel of a stacked frame) is dropped with probability
+    #: ``event_drop``, and each empty pixel of each frame gets a spurious event with
+    #: probability ``event_noise`` (ON 60 %, like the sensor's leak noise), drawn afresh every
+    #: step, so that a window's fixed noise events cannot be memorised. 0 = off.
+    event_drop: float = 0.0
+    event_noise: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "val_batches"):
@@ -62,6 +69,9 @@ class TrainConfig:
             raise ConfigError(f"must be >= 0, got {self.start_steps}", field="start_steps")
         if int(self.start_repeat) < 1:
             raise ConfigError(f"must be >= 1, got {self.start_repeat}", field="start_repeat")
+        for name in ("event_drop", "event_noise"):
+            if not 0 <= float(getattr(self, name)) < 1:
+                raise ConfigError(f"must be in [0, 1), got {getattr(self, name)}", field=name)
         if not 0 <= self.val_fraction < 1:
             raise ConfigError(f"must be in [0, 1), got {self.val_fraction}", field="val_fraction")
         if self.model not in MODEL_KINDS:

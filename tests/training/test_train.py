@@ -437,3 +437,54 @@ def test_grasp_readout_in_training_and_its_refusal_on_real_data(
         train([data], tmp_path / "real", c)
     assert err.value.path is not None and err.value.path.parent == data
     assert not (tmp_path / "real").exists()
+
+
+def test_event_augmentation_drops_adds_and_is_a_pure_function_of_the_draw() -> None:
+    from mitas_data.functional.events import DEFAULT_EVENT_SCALE
+    from mitas_data.training.objective import augment_events
+
+    S = torch.tensor(DEFAULT_EVENT_SCALE).item()  # one event, as float32
+
+    x = torch.zeros(3, 1, 16, 30, 40)
+    x[:, :, :, 5:15, 5:25] = S  # 3,200 ON events per sample
+    x[:, :, 8:, 20:25, 10:30] = -S  # 800 OFF events
+    before = x.clone()
+    y = augment_events(x, 7, 11, range(3), drop=0.25, noise=0.01, scale=DEFAULT_EVENT_SCALE)
+    assert torch.equal(x, before)  # a new tensor; the cached batch is not touched
+    assert set(y.unique().tolist()) <= {-S, 0.0, S}
+    ev = x != 0
+    kept = (y[ev] == x[ev]).float().mean().item()
+    assert abs(kept - 0.75) < 0.03  # 12,000 events, binomial sd 0.004
+    added = y[~ev] != 0
+    expected = 0.01 * int((~ev).sum())  # places drawn over all elements; those on events skip
+    assert abs(int(added.sum()) - expected) < 5 * expected**0.5
+    on = (y[~ev] > 0).sum() / added.sum()
+    assert 0.55 < float(on) < 0.65
+    # sample i's draws depend only on (seed, step, position i): a DDP shard draws the same
+    assert torch.equal(augment_events(x[1:], 7, 11, range(1, 3), drop=0.25, noise=0.01), y[1:])
+    assert not torch.equal(augment_events(x, 7, 12, range(3), drop=0.25, noise=0.01), y)
+    assert torch.equal(augment_events(x, 7, 11, range(3), drop=0.0, noise=0.0), x)
+
+
+def test_event_augmentation_changes_only_the_training_loss_of_evetac_models() -> None:
+    from mitas_data.training.distributed import Dist
+    from mitas_data.training.objective import policy_loss
+    from tests.model.conftest import make_batch, perturb_zero_init
+
+    aug = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "event_drop": 0.5})
+    for sensors in ("V+G+E", "V+G"):
+        cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "sensors": sensors})
+        from mitas_data.model import build_model
+
+        torch.manual_seed(0)
+        policy = build_model(cfg.model_config()).train()
+        perturb_zero_init(policy, seed=3)
+        batch = make_batch(cfg.batch_size, seed=5)
+        if sensors == "V+G":
+            batch = {k: v for k, v in batch.items() if k != "evetac"}
+        with torch.no_grad():
+            plain = policy_loss(policy, batch, cfg, 1, Dist())
+            augmented = policy_loss(policy, batch, aug, 1, Dist())
+        assert torch.equal(plain, augmented) == (sensors == "V+G"), sensors
+    with pytest.raises(ConfigError, match="event_noise"):
+        TrainConfig(event_noise=1.0)
