@@ -1,0 +1,98 @@
+"""What does Evetac make a V+G+E policy do when the rim has caught the key?
+
+Replays the first ``--episodes`` failed rollouts of a run's ``eval_sim.json`` (the same resets
+and flow noise as ``mitas eval RUN --sim``), and at every plan also plans from the same
+observation with the Evetac frames zeroed (no events), with the same flow noise. It prints, per
+sim contact mode (free, caught, inserted), the mean forward step of the plan's first action and
+the share of plans that back off (forward step < 0), with and without the events, and the median
+number of events in the Evetac window. Rollout files go to a temporary folder.
+
+Run (from the repository root)::
+
+    PYTHONPATH=. .venv/bin/python examples/evetac_counterfactual.py \
+        docs/evidence/key_insertion-push800/V+G+E
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mitas_data.evaluation.closed_loop import policy_actor
+from mitas_data.evaluation.planners import Planner, load_planner
+from mitas_data.functional.events import DEFAULT_EVENT_SCALE
+from mitas_data.sim import make_env
+from mitas_data.sim.record import episode_seed, record_sim_episode
+
+
+class Counterfactual:
+    """A planner that also plans without events, and logs both first actions by sim mode."""
+
+    def __init__(self, planner: Planner, env: Any) -> None:
+        self.planner, self.env = planner, env
+        self.sensors, self.window = planner.sensors, planner.window
+        self.horizon, self.trained_tasks = planner.horizon, planner.trained_tasks
+        self.log: list[tuple[str, float, float, float]] = []
+
+    def plan(self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int) -> Any:
+        acts = self.planner.plan(obs, seed=seed, index=index, flow_steps=flow_steps)
+        quiet = {**obs, "evetac": np.zeros_like(obs["evetac"])}
+        alt = self.planner.plan(quiet, seed=seed, index=index, flow_steps=flow_steps)
+        events = float(np.abs(obs["evetac"]).sum() / DEFAULT_EVENT_SCALE)
+        self.log.append((self.env.task.mode, acts[0, 0] * 1e3, alt[0, 0] * 1e3, events))
+        return acts
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("run", type=Path, help="a V+G+E run folder with eval_sim.json")
+    ap.add_argument("--episodes", type=int, default=4, help="failed rollouts to replay (4)")
+    ap.add_argument("--seed", type=int, default=777000, help="the eval's --seed (the table's)")
+    ap.add_argument("--n-act", type=int, default=2, help="the eval's --n-act (2)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    summary = json.loads((args.run / "eval_sim.json").read_text())
+    seed, n_act = args.seed, args.n_act
+    failed = [i for i, r in enumerate(summary["rollouts"]) if not r["success"]][: args.episodes]
+    planner = load_planner(args.run, device="cpu", threads=1)
+    if "evetac" not in planner.sensors:
+        ap.error(f"{args.run}: the policy reads no Evetac ({', '.join(planner.sensors)})")
+    env = make_env(summary["task"], seed=seed)
+    spy = Counterfactual(planner, env)
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in failed:
+            act = policy_actor(spy, env, n_act=n_act, flow_steps=10, seed=episode_seed(seed, i))
+            rec = record_sim_episode(
+                Path(tmp) / f"e{i}.mcap",
+                task=summary["task"],
+                seed=seed,
+                episode_index=i,
+                env=env,
+                act=act,
+                operator="counterfactual",
+            )
+            if rec.seed != summary["rollouts"][i]["seed"]:
+                ap.error(f"rollout {i} was reset from another seed: pass the eval's --seed")
+            print(f"rollout {i}: success {rec.success}, rim catches {rec.metrics['rim_catches']}")
+    print(f"{args.run}: {len(failed)} failed rollouts (reset seed {seed}, n_act {n_act})")
+    head = "| mode | plans | forward step, mm (events / zeroed) | back off (events / zeroed) "
+    print(head + "| events |")
+    print("|---|---|---|---|---|")
+    for mode in ("free", "caught", "inserted"):
+        rows = np.array([r[1:] for r in spy.log if r[0] == mode], float).reshape(-1, 3)
+        if len(rows):
+            print(
+                f"| {mode} | {len(rows)} | {rows[:, 0].mean():.2f} / {rows[:, 1].mean():.2f} | "
+                f"{np.mean(rows[:, 0] < 0):.0%} / {np.mean(rows[:, 1] < 0):.0%} | "
+                f"{np.median(rows[:, 2]):.0f} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
