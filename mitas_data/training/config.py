@@ -52,9 +52,9 @@ class TrainConfig:
     model_options: dict[str, Any] = field(default_factory=dict)
     #: Evetac augmentation in training (validation and deployment see the windows as they
     #: are): each event (a non-zero pixel of a stacked frame) is dropped with probability
-    #: ``event_drop``, and each empty pixel of each frame gets a spurious event with
-    #: probability ``event_noise`` (ON 60 %, like the sensor's leak noise), drawn afresh every
-    #: step, so that a window's fixed noise events cannot be memorised. 0 = off.
+    #: ``event_drop``, and about a share ``event_noise`` of the pixels get a spurious event
+    #: where there is none (ON 60 %, like the sensor's leak noise), drawn afresh every step, so
+    #: that a window's own events cannot be memorised (objective.augment_events). 0 = off.
     event_drop: float = 0.0
     event_noise: float = 0.0
 

@@ -467,15 +467,14 @@ def test_event_augmentation_drops_adds_and_is_a_pure_function_of_the_draw() -> N
 
 
 def test_event_augmentation_changes_only_the_training_loss_of_evetac_models() -> None:
+    from mitas_data.model import build_model
     from mitas_data.training.distributed import Dist
     from mitas_data.training.objective import policy_loss
     from tests.model.conftest import make_batch, perturb_zero_init
 
-    aug = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "event_drop": 0.5})
     for sensors in ("V+G+E", "V+G"):
         cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "sensors": sensors})
-        from mitas_data.model import build_model
-
+        aug = TrainConfig(**{**cfg.to_dict(), "betas": cfg.betas, "event_drop": 0.5})
         torch.manual_seed(0)
         policy = build_model(cfg.model_config()).train()
         perturb_zero_init(policy, seed=3)
