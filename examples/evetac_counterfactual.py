@@ -1,11 +1,12 @@
 """What does Evetac make a V+G+E policy do when the rim has caught the key?
 
-Replays the first ``--episodes`` failed rollouts of a run's ``eval_sim.json`` (the same resets
-and flow noise as ``mitas eval RUN --sim``), and at every plan also plans from the same
-observation with the Evetac frames zeroed (no events), with the same flow noise. It prints, per
-sim contact mode (free, caught, inserted), the mean forward step of the plan's first action and
-the share of plans that back off (forward step < 0), with and without the events, and the median
-number of events in the Evetac window. Rollout files go to a temporary folder.
+Replays the first ``--episodes`` failed (``--succeeded``: successful) rollouts of a run's
+``eval_sim.json`` (the same resets and flow noise as ``mitas eval RUN --sim``, whose ``--seed``
+and ``--n-act`` it is given), and at every plan also plans from the same observation with the
+Evetac frames zeroed (no events), with the same flow noise. It prints, per sim contact mode
+(free, caught, inserted), the mean forward step of the plan's first action and the share of
+plans that back off (forward step < 0), with and without the events, and the median number of
+events in the Evetac window. Rollout files go to a temporary folder.
 
 Run (from the repository root)::
 
@@ -52,14 +53,16 @@ class Counterfactual:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", type=Path, help="a V+G+E run folder with eval_sim.json")
-    ap.add_argument("--episodes", type=int, default=4, help="failed rollouts to replay (4)")
+    ap.add_argument("--episodes", type=int, default=4, help="rollouts to replay (4)")
+    ap.add_argument("--succeeded", action="store_true", help="replay successes, not failures")
     ap.add_argument("--seed", type=int, default=777000, help="the eval's --seed (the table's)")
     ap.add_argument("--n-act", type=int, default=2, help="the eval's --n-act (2)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     summary = json.loads((args.run / "eval_sim.json").read_text())
     seed, n_act = args.seed, args.n_act
-    failed = [i for i, r in enumerate(summary["rollouts"]) if not r["success"]][: args.episodes]
+    rollouts = summary["rollouts"]
+    failed = [i for i, r in enumerate(rollouts) if r["success"] == args.succeeded][: args.episodes]
     planner = load_planner(args.run, device="cpu", threads=1)
     if "evetac" not in planner.sensors:
         ap.error(f"{args.run}: the policy reads no Evetac ({', '.join(planner.sensors)})")
@@ -80,7 +83,8 @@ def main() -> None:
             if rec.seed != summary["rollouts"][i]["seed"]:
                 ap.error(f"rollout {i} was reset from another seed: pass the eval's --seed")
             print(f"rollout {i}: success {rec.success}, rim catches {rec.metrics['rim_catches']}")
-    print(f"{args.run}: {len(failed)} failed rollouts (reset seed {seed}, n_act {n_act})")
+    kind = "successful" if args.succeeded else "failed"
+    print(f"{args.run}: {len(failed)} {kind} rollouts (reset seed {seed}, n_act {n_act})")
     head = "| mode | plans | forward step, mm (events / zeroed) | back off (events / zeroed) "
     print(head + "| events |")
     print("|---|---|---|---|---|")
