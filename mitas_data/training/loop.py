@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import time
 from collections.abc import Callable, Mapping
@@ -35,6 +34,7 @@ from mitas_data.data.privileged import privileged_targets
 from mitas_data.data.stats import NormStats
 from mitas_data.errors import CheckpointError, UsageError
 from mitas_data.model import MitasPolicy, ModelConfig, build_model
+from mitas_data.outputs import atomic_output
 from mitas_data.training.checkpoint import (
     latest_checkpoint,
     load_checkpoint,
@@ -90,17 +90,15 @@ def begin_run(out: Path, config: TrainConfig, *, resume: bool, from_step: int = 
             lines = metrics.read_text().splitlines(keepends=True)
             kept = [ln for ln in lines if ln.strip() and json.loads(ln)["step"] <= from_step]
             if len(kept) != len(lines):
-                tmp = metrics.with_name(METRICS_FILE + ".tmp")
-                tmp.write_text("".join(kept))
-                os.replace(tmp, metrics)
+                with atomic_output(metrics) as tmp:
+                    tmp.write_text("".join(kept))
         return
     shutil.rmtree(out / "checkpoints", ignore_errors=True)
     shutil.rmtree(out / "tensorboard", ignore_errors=True)
     (out / METRICS_FILE).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    tmp = cfg_path.with_name(CONFIG_FILE + ".tmp")
-    tmp.write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
-    os.replace(tmp, cfg_path)
+    with atomic_output(cfg_path) as tmp:
+        tmp.write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
 
 
 def make_optimizer(model: MitasPolicy, config: TrainConfig) -> torch.optim.Adam:
