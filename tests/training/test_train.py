@@ -47,15 +47,21 @@ class StopError(Exception):
     pass
 
 
+def stop_at(step: int):  # type: ignore[no-untyped-def]
+    """An ``on_step`` callback that interrupts training after ``step``."""
+
+    def stop(m) -> None:  # type: ignore[no-untyped-def]
+        if m.step == step:
+            raise StopError
+
+    return stop
+
+
 def test_resume_equals_uninterrupted(tmp_path: Path, data: Path) -> None:
     whole = train([data], tmp_path / "whole", CFG)
 
-    def stop_at_2(m) -> None:  # type: ignore[no-untyped-def]
-        if m.step == 2:
-            raise StopError
-
     with pytest.raises(StopError):
-        train([data], tmp_path / "cut", CFG, on_step=stop_at_2)
+        train([data], tmp_path / "cut", CFG, on_step=stop_at(2))
     assert load_checkpoint(tmp_path / "cut").step == 2
     resumed = train([data], tmp_path / "cut", CFG, resume=True)
     assert losses(tmp_path / "cut") == losses(tmp_path / "whole")
@@ -72,12 +78,8 @@ def test_resume_past_the_last_checkpoint_keeps_one_record_per_step(
     again, and metrics.jsonl holds each step once, as the uninterrupted run's."""
     train([data], tmp_path / "whole", CFG)
 
-    def stop_at_3(m) -> None:  # type: ignore[no-untyped-def]
-        if m.step == 3:
-            raise StopError
-
     with pytest.raises(StopError):
-        train([data], tmp_path / "cut", CFG, on_step=stop_at_3)
+        train([data], tmp_path / "cut", CFG, on_step=stop_at(3))
     assert load_checkpoint(tmp_path / "cut").step == 2
     assert len(losses(tmp_path / "cut")) == 3  # step 3 was logged before the interruption
     train([data], tmp_path / "cut", CFG, resume=True)
@@ -311,12 +313,8 @@ def test_closed_loop_rollouts_are_valid_episodes(tmp_path: Path, data: Path) -> 
 
 
 def test_resume_with_other_data_is_refused(tmp_path: Path, data: Path) -> None:
-    def stop_at_2(m) -> None:  # type: ignore[no-untyped-def]
-        if m.step == 2:
-            raise StopError
-
     with pytest.raises(StopError):
-        train([data], tmp_path / "run", CFG, on_step=stop_at_2)
+        train([data], tmp_path / "run", CFG, on_step=stop_at(2))
     other = tmp_path / "other"
     for i in range(3):
         write_synthetic(other / f"ep{i}.mcap", duration_s=2.0, seed=10 + i)
