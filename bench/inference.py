@@ -15,7 +15,10 @@ the fast path's p50 process CPU time (all threads; with ``--threads 1`` it is cl
 of an idle machine even when other jobs share the CPU), the reference path's p50 and p95, the
 speed-up ratio ref p50 / fast p50, the max |fast - ref|, and the 1-minute load average before
 and after, and the CPU's float32 matmul rate before and after (other jobs on a shared machine
-slow every wall-clock figure; the matmul rate shows when they did).
+slow every wall-clock figure; the matmul rate shows when they did). It also counts the V+G+E
+plan's float32 FLOPs per part (``torch.utils.flop_counter``) and prints the floor they set at the
+faster matmul rate of the run: the time one plan would take if all of it ran as fast as one large
+sgemm.
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/inference.py [--runs N] [--threads T] [--json]``
 (``--only "vit V"`` times MiTaS V+G+E and that one variant).
@@ -151,6 +154,33 @@ def split(device: torch.device, runs: int, warmup: int, steps: int) -> dict[str,
         }
         timed = [_times([fn], runs, warmup, sync)[0][0] for fn in parts.values()]
     return {name: round(_pct(ts, 0.5), 2) for name, ts in zip(parts, timed, strict=True)}
+
+
+def plan_gflop(steps: int) -> dict[str, float]:
+    """Float32 GFLOP of one MiTaS V+G+E plan on the fast path, per part (counted by
+    ``torch.utils.flop_counter``: matmuls, convolutions and attention; norms and activations
+    are not counted): ``encoder``, ``prepare`` and the ``steps`` (K Euler steps), and ``total``."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    policy = _policy("mitas", "V+G+E", False, torch.device("cpu"))
+    obs = _obs(torch.device("cpu"))
+    noise = torch.randn(1, 16, 4, generator=torch.Generator().manual_seed(2))
+    times = euler_times(steps)
+
+    def count(fn: Callable[[], object]) -> float:
+        with torch.no_grad(), FlopCounterMode(display=False) as fc:
+            fn()
+        return fc.get_total_flops() / 1e9
+
+    with torch.no_grad():
+        cond = policy.encode(obs)
+        cache = policy.head.prepare(cond, times)
+    out = {
+        "encoder": count(lambda: policy.encode(obs)),
+        "prepare": count(lambda: policy.head.prepare(cond, times)),
+        "steps": steps * count(lambda: policy.head.forward_cached(noise, 0, cache)),
+    }
+    return {k: round(v, 3) for k, v in (out | {"total": sum(out.values())}).items()}
 
 
 def bench(
@@ -366,6 +396,7 @@ def main() -> int:
             dev, args.runs, args.warmup, args.steps, args.only, None if args.json else _print_row
         )
     parts = split(torch.device("cpu"), args.runs, args.warmup, args.steps)
+    gflop = plan_gflop(args.steps)
     onnx = deployed(args.runs, args.warmup, args.steps, args.threads) if args.onnx else None
     load1 = os.getloadavg()[0]
     gflops1 = sgemm_gflops()
@@ -388,6 +419,8 @@ def main() -> int:
                     "sgemm_gflops_after": round(gflops1, 1),
                     "rows": rows,
                     "mitas_vge_cpu_split_p50_ms": parts,
+                    "mitas_vge_gflop": gflop,
+                    "mitas_vge_floor_ms": round(gflop["total"] / max(gflops0, gflops1) * 1e3, 1),
                     "speedup_vs_naive": target["speedup"],
                     "deployed_vge": onnx,
                     "p50_ms_vge": onnx["p50_ms_vge"] if onnx else None,
@@ -399,6 +432,12 @@ def main() -> int:
     print(
         "mitas V+G+E fast path, parts timed back to back (p50 ms): "
         + ", ".join(f"{k} {v:.1f}" for k, v in parts.items())
+    )
+    print(
+        f"mitas V+G+E plan: {gflop['total']:.2f} GFLOP float32 (encoder {gflop['encoder']:.2f}, "
+        f"prepare {gflop['prepare']:.2f}, {args.steps} steps {gflop['steps']:.2f}); at the "
+        f"faster sgemm rate of this run, {max(gflops0, gflops1):.0f} GFLOPS, a floor of "
+        f"{gflop['total'] / max(gflops0, gflops1) * 1e3:.1f} ms"
     )
     if onnx is not None:
         print(
