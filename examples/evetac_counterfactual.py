@@ -6,7 +6,10 @@ and ``--n-act`` it is given), and at every plan also plans from the same observa
 Evetac frames zeroed (no events), with the same flow noise. It prints, per sim contact mode
 (free, caught, inserted), the mean forward step of the plan's first action and the share of
 plans that back off (forward step < 0), with and without the events, and the median number of
-events in the Evetac window. Rollout files go to a temporary folder.
+events in the Evetac window. With ``--zeroed N`` it instead runs the table's first N rollouts
+closed loop with the Evetac frames zeroed at every plan (the same resets and flow noise) and
+prints their success rate: how much the policy's closed-loop behaviour rests on its events.
+Rollout files go to a temporary folder.
 
 Run (from the repository root)::
 
@@ -30,6 +33,40 @@ from mitas_data.evaluation.planners import Planner, load_planner
 from mitas_data.functional.events import DEFAULT_EVENT_SCALE
 from mitas_data.sim import make_env
 from mitas_data.sim.record import episode_seed, record_sim_episode
+
+
+class Zeroed:
+    """A planner that plans from every observation with the Evetac frames zeroed."""
+
+    def __init__(self, planner: Planner) -> None:
+        self.planner = planner
+        self.sensors, self.window = planner.sensors, planner.window
+        self.horizon, self.trained_tasks = planner.horizon, planner.trained_tasks
+
+    def plan(self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int) -> Any:
+        quiet = {**obs, "evetac": np.zeros_like(obs["evetac"])}
+        return self.planner.plan(quiet, seed=seed, index=index, flow_steps=flow_steps)
+
+
+def zeroed_success(planner: Planner, task: str, *, seed: int, n_act: int, n: int) -> int:
+    """Successes of the first ``n`` rollouts (resets ``seed``) with Evetac zeroed at every plan."""
+    env, wins = make_env(task, seed=seed), 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(n):
+            act = policy_actor(
+                Zeroed(planner), env, n_act=n_act, flow_steps=10, seed=episode_seed(seed, i)
+            )
+            rec = record_sim_episode(
+                Path(tmp) / f"z{i}.mcap",
+                task=task,
+                seed=seed,
+                episode_index=i,
+                env=env,
+                act=act,
+                operator="zeroed-evetac",
+            )
+            wins += bool(rec.success)
+    return wins
 
 
 class Counterfactual:
@@ -57,6 +94,9 @@ def main() -> None:
     ap.add_argument("--succeeded", action="store_true", help="replay successes, not failures")
     ap.add_argument("--seed", type=int, default=777000, help="the eval's --seed (the table's)")
     ap.add_argument("--n-act", type=int, default=2, help="the eval's --n-act (2)")
+    ap.add_argument(
+        "--zeroed", type=int, default=0, metavar="N", help="N closed-loop rollouts, Evetac zeroed"
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     summary = json.loads((args.run / "eval_sim.json").read_text())
@@ -66,6 +106,15 @@ def main() -> None:
     planner = load_planner(args.run, device="cpu", threads=1)
     if "evetac" not in planner.sensors:
         ap.error(f"{args.run}: the policy reads no Evetac ({', '.join(planner.sensors)})")
+    if args.zeroed:
+        wins = zeroed_success(planner, summary["task"], seed=seed, n_act=n_act, n=args.zeroed)
+        table = sum(bool(r["success"]) for r in rollouts[: args.zeroed])
+        print(
+            f"{args.run}: Evetac zeroed at every plan, {wins}/{args.zeroed} successes "
+            f"(reset seed {seed}, n_act {n_act}); with the events (eval_sim.json): "
+            f"{table}/{args.zeroed}"
+        )
+        return
     env = make_env(summary["task"], seed=seed)
     spy = Counterfactual(planner, env)
     with tempfile.TemporaryDirectory() as tmp:
