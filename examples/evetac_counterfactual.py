@@ -69,19 +69,17 @@ def zeroed_success(planner: Planner, task: str, *, seed: int, n_act: int, n: int
     return wins
 
 
-class Counterfactual:
+class Counterfactual(Zeroed):
     """A planner that also plans without events, and logs both first actions by sim mode."""
 
     def __init__(self, planner: Planner, env: Any) -> None:
-        self.planner, self.env = planner, env
-        self.sensors, self.window = planner.sensors, planner.window
-        self.horizon, self.trained_tasks = planner.horizon, planner.trained_tasks
+        super().__init__(planner)
+        self.env = env
         self.log: list[tuple[str, float, float, float]] = []
 
     def plan(self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int) -> Any:
         acts = self.planner.plan(obs, seed=seed, index=index, flow_steps=flow_steps)
-        quiet = {**obs, "evetac": np.zeros_like(obs["evetac"])}
-        alt = self.planner.plan(quiet, seed=seed, index=index, flow_steps=flow_steps)
+        alt = super().plan(obs, seed=seed, index=index, flow_steps=flow_steps)  # Evetac zeroed
         events = float(np.abs(obs["evetac"]).sum() / DEFAULT_EVENT_SCALE)
         self.log.append((self.env.task.mode, acts[0, 0] * 1e3, alt[0, 0] * 1e3, events))
         return acts
