@@ -56,6 +56,8 @@ VARIANTS: dict[str, tuple[str, bool]] = {
     "V+G+E": ("V+G+E", False),
     "V+G-cotrain": ("V+G", True),
 }
+#: The variants ``--warm-from`` starts from another one's weights (the ones that read Evetac).
+WARM_TARGETS = ("V+G+E", "V+G-cotrain")
 #: Rough relative training cost per step (measured on one thread), to start the longest first.
 COST = {"V": 1.0, "V+G": 2.0, "V+G+E": 4.0, "V+G-cotrain": 3.0}
 PIECE = 200  # episodes per recording job
@@ -70,7 +72,7 @@ def _log(msg: str) -> None:
         print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def _mitas(args: Sequence[str], log: Path) -> float:
+def _mitas(args: Sequence[Any], log: Path) -> float:
     """Run ``mitas ARGS`` (this interpreter's package), output to ``log``; seconds taken."""
     cmd = [sys.executable, "-c", "from mitas_cli.main import main; main()", *map(str, args)]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -201,7 +203,12 @@ def _count(folder: Path) -> int:
 
 
 def _expected_config(
-    recipe: Path, sensors: str, cotrain: bool, steps: int | None, seed: int
+    recipe: Path,
+    sensors: str,
+    cotrain: bool,
+    steps: int | None,
+    seed: int,
+    init_from: Path | None = None,
 ) -> Any:
     """The TrainConfig ``mitas train --config recipe`` resolves for one variant."""
     from mitas_data.training.config import TrainConfig
@@ -209,6 +216,8 @@ def _expected_config(
     given: dict[str, Any] = {"sensors": sensors, "cotrain": cotrain, "seed": seed}
     if steps is not None:
         given["steps"] = steps
+    if init_from is not None:
+        given["init_from"] = str(init_from)
     return TrainConfig.from_toml(recipe, **given)
 
 
@@ -302,6 +311,18 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
         f"Status: **{res['status']}**.",
         "",
     ]
+    if p.get("warm"):
+        w = p["warm"]
+        lines += [
+            f"**Warm start** (`--warm-from {w['from']}`): {', '.join(w['variants'])} "
+            f"{'begins' if len(w['variants']) == 1 else 'begin'} from the trained "
+            f"{w['from']} run's weights (`mitas train --init-from`: every tensor of the same "
+            "name and shape is copied; Evetac's stem, embedding and readout start fresh), then "
+            f"{w['steps']} steps with [`{w['recipe']}`]"
+            f"({os.path.relpath(w['recipe_path'], path.parent)}). Their training time in the "
+            f"table is theirs alone: the {w['from']} run they start from is in its own row.",
+            "",
+        ]
     if p.get("experts"):
         who = "; ".join(f"`{st}`, push {mm} mm per step in the keyway" for st, mm in p["experts"])
         lines += [
@@ -519,6 +540,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seeds the recordings and the rollouts")
     ap.add_argument("--train-seed", type=int, default=0)
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument(
+        "--warm-from",
+        default=None,
+        metavar="VARIANT",
+        help="warm start: V+G+E (and V+G-cotrain) begin from this variant's trained weights "
+        "(mitas train --init-from), with the recipe --warm-config and its steps (--steps does "
+        "not apply to them); they start once that variant has trained",
+    )
+    ap.add_argument(
+        "--warm-config",
+        type=Path,
+        default=Path("examples/train_evidence_warm.toml"),
+        help="the recipe of the warm-started variants",
+    )
     ap.add_argument("--jobs", type=int, default=2, help="commands run at once (1 thread each)")
     ap.add_argument("--reuse", action="store_true", help="keep finished stages of same options")
     ap.add_argument(
@@ -611,6 +646,13 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
         ap.error(f"unknown variant(s) {unknown}; choose from {list(VARIANTS)}")
+    warm = {v for v in variants if v in WARM_TARGETS} if args.warm_from else set()
+    if args.warm_from and args.warm_from not in variants:
+        ap.error(f"--warm-from {args.warm_from}: not one of --variants")
+    if args.warm_from in WARM_TARGETS:
+        ap.error(f"--warm-from {args.warm_from}: it is warm-started itself")
+    if warm and args.dagger:
+        ap.error("--warm-from and --dagger together are not built")
     recipe = tomllib.loads(args.config.read_text())
     name = f"{args.task}-kicks" if kicks else f"{args.task}-dart" if dart else args.task
     out, work = args.out / (args.name or name), args.work / name
@@ -643,6 +685,15 @@ def main(argv: list[str] | None = None) -> int:
             "heldout": args.heldout,
             "heldout_seeds": f"{args.seed + 100_003}–{args.seed + 100_003 + args.heldout - 1}",
             "steps": cfg0.steps,
+            "warm": {
+                "from": args.warm_from,
+                "variants": sorted(warm),
+                "recipe": args.warm_config.name,
+                "recipe_path": str(args.warm_config),
+                "steps": _expected_config(args.warm_config, "V+G+E", False, None, 0).steps,
+            }
+            if warm
+            else None,
             "rollouts": args.rollouts,
             "rollout_seed": rollout_seed,
             "n_act": args.n_act,
@@ -713,23 +764,37 @@ def main(argv: list[str] | None = None) -> int:
     res["params"]["experts"] = sorted(experts)  # (style, push mm) of the demos' expert
     save()
 
+    trained = {v: threading.Event() for v in variants}  # set once a variant's run is trained
+
     def fit_and_measure(
-        row: str, run: Path, data: list[Path], sensors: str, cotrain: bool, dest_name: str | None
+        row: str,
+        run: Path,
+        data: list[Path],
+        sensors: str,
+        cotrain: bool,
+        dest_name: str | None,
+        init_from: Path | None = None,
     ) -> None:
         """Train ``run`` on ``data`` (unless reused), measure it, and report it as ``row``;
-        ``dest_name``: the folder under OUT its checkpoint is committed to (None: not kept)."""
-        cfg = _expected_config(args.config, sensors, cotrain, args.steps, args.train_seed)
+        ``dest_name``: the folder under OUT its checkpoint is committed to (None: not kept);
+        ``init_from``: the run it starts from (with the warm recipe), None: from scratch."""
+        recipe, steps = (args.config, args.steps) if init_from is None else (args.warm_config, None)
+        cfg = _expected_config(recipe, sensors, cotrain, steps, args.train_seed, init_from)
         logs = work / "logs"
         if args.reuse and _trained(run, cfg):
             _log(f"{row}: reusing the trained run {run}")  # its timing: kept from before
         else:
-            _log(f"{row}: training {cfg.steps} steps")
-            train_args = ["train", *data, "--out", run, "--config", args.config]
+            _log(f"{row}: training {cfg.steps} steps" + (f" from {init_from}" if init_from else ""))
+            train_args = ["train", *data, "--out", run, "--config", recipe]
             train_args += ["--sensors", sensors, "--seed", args.train_seed, "--threads", 1]
             train_args += ["--force"] + (["--cotrain"] if cotrain else [])
-            if args.steps is not None:
-                train_args += ["--steps", args.steps]
+            if steps is not None:
+                train_args += ["--steps", steps]
+            if init_from is not None:
+                train_args += ["--init-from", init_from]
             timed(f"train_{row}", _mitas(train_args, logs / f"train_{row}.log"))
+        if row in trained:
+            trained[row].set()
         from mitas_data.evaluation.runs import load_run
 
         with lock:
@@ -822,14 +887,31 @@ def main(argv: list[str] | None = None) -> int:
         sensors, cotrain = VARIANTS[name]
         data = [f for f, _ in pieces]
         run = work / "runs" / name
-        fit_and_measure(name, run, data, sensors, cotrain, name)
+        source = None
+        if name in warm:
+            trained[args.warm_from].wait()
+            source = work / "runs" / args.warm_from
+            if not _trained(
+                source,
+                _expected_config(
+                    args.config, *VARIANTS[args.warm_from], args.steps, args.train_seed
+                ),
+            ):
+                raise SystemExit(f"{name}: the warm start's source {source} did not train")
+        try:
+            fit_and_measure(name, run, data, sensors, cotrain, name, source)
+        finally:  # a failed run releases the variants that wait for it (they then stop)
+            trained[name].set()
         for r in range(1, args.dagger + 1):
             data = data + dagger_rollouts(name, run, r)
             run = work / "runs" / f"{name}-dagger{r}"
             row = f"{name}+DAgger" + (f"{r}" if args.dagger > 1 else "")
             fit_and_measure(row, run, data, sensors, cotrain, f"{name}-dagger{r}")
 
-    order = sorted(variants, key=lambda v: -COST[v])
+    # the longest first; with a warm start, its source first and the warm-started ones last
+    order = sorted(
+        variants, key=lambda v: (v in warm, v != args.warm_from if warm else False, -COST[v])
+    )
     with ThreadPoolExecutor(args.jobs) as pool:
         for f in [pool.submit(variant, v) for v in order]:
             f.result()

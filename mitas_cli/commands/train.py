@@ -23,6 +23,14 @@ def train(
     steps: Annotated[int | None, typer.Option(help="Optimiser steps.")] = None,
     batch_size: Annotated[int | None, typer.Option(help="Global batch size.")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of everything random.")] = None,
+    init_from: Annotated[
+        Path | None,
+        typer.Option(
+            help="Warm start: copy the weights of this run that fit (same names and shapes), "
+            "e.g. V+G+E from a trained V+G; Evetac's branch starts fresh.",
+            show_default=False,
+        ),
+    ] = None,
     config: Annotated[
         Path | None, typer.Option(help="TOML file with any of these options.")
     ] = None,
@@ -52,6 +60,7 @@ def train(
             steps=steps,
             batch_size=batch_size,
             seed=seed,
+            init_from=None if init_from is None else str(init_from),
         ).items()
         if v is not None
     }

@@ -57,6 +57,11 @@ class TrainConfig:
     #: that a window's own events cannot be memorised (objective.augment_events). 0 = off.
     event_drop: float = 0.0
     event_noise: float = 0.0
+    #: warm start: a run or checkpoint folder whose weights start this run. Every parameter and
+    #: buffer of the same name and shape is copied (training.warm.warm_start); the rest keeps its
+    #: initialisation, e.g. V+G+E's Evetac branch when starting from a trained V+G. The optimiser
+    #: and the schedule start afresh. "" = from scratch.
+    init_from: str = ""
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "val_batches"):

@@ -46,6 +46,7 @@ from mitas_data.training.config import TrainConfig, model_config_from_json
 from mitas_data.training.distributed import Dist, unwrap, wrap
 from mitas_data.training.objective import policy_loss
 from mitas_data.training.sampling import StepBatchSampler, start_pool, step_generator
+from mitas_data.training.warm import load_source, warm_start
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
@@ -343,6 +344,9 @@ def train(
     mcfg = config.model_config()
     ckpt = load_checkpoint(out) if resume and latest_checkpoint(out) else None
     stats = NormStats.from_dict(ckpt.meta["stats"]) if ckpt else None
+    source = None  # the warm start's weights, read before anything is written
+    if ckpt is None and config.init_from:
+        source = load_source(Path(config.init_from), model_kind=mcfg.model)
     train_ds, val_ds = open_datasets(data, config, stats=stats)
     meta = _run_meta(config, train_ds)
     grasp = val_grasp = None
@@ -368,6 +372,10 @@ def train(
         policy.load_state_dict(ckpt.model, strict=True)
         optimizer_from_tensors(opt, ckpt.optimizer, ckpt.meta["optimizer"])
         start = ckpt.step
+        if "init_from" in ckpt.meta:
+            meta["init_from"] = ckpt.meta["init_from"]
+    elif source is not None:  # a fresh warm-started run (a resumed one has them in ckpt)
+        meta["init_from"] = warm_start(policy, source)
     model = wrap(policy, env, dev)
     log = _Log(out, env)
     loss_v, val_v, last_ckpt = float("nan"), None, latest_checkpoint(out)

@@ -485,3 +485,49 @@ def test_event_augmentation_changes_only_the_training_loss_of_evetac_models() ->
         assert torch.equal(plain, augmented) == (sensors == "V+G"), sensors
     with pytest.raises(ConfigError, match="event_noise"):
         TrainConfig(event_noise=1.0)
+
+
+def test_warm_start_copies_the_weights_that_fit_and_records_them(
+    tmp_path: Path, data: Path
+) -> None:
+    """V+G+E from a trained V+G: every V+G tensor is copied, Evetac's branch keeps its fresh
+    initialisation, and the checkpoint records the source's weights (kept on resume)."""
+    from mitas_data.model import build_model
+    from mitas_data.training.warm import load_source, warm_start
+
+    vg_cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "sensors": "V+G"})
+    vg = load_checkpoint(train([data], tmp_path / "vg", vg_cfg).checkpoint)
+    cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "init_from": str(tmp_path / "vg")})
+    torch.manual_seed(0)
+    fresh = build_model(cfg.model_config())
+    before = {k: v.clone() for k, v in fresh.state_dict().items()}
+    info = warm_start(fresh, load_source(tmp_path / "vg", model_kind="mitas"))
+    after = fresh.state_dict()
+    assert set(info["copied"]) == set(vg.model) - {"encoder.centre_updates"}
+    assert all(torch.equal(after[k], vg.model[k]) for k in info["copied"])
+    assert info["fresh"] and all("evetac" in k for k in info["fresh"])
+    assert all(torch.equal(after[k], before[k]) for k in info["fresh"])
+    assert not info["mismatched"]
+
+    with pytest.raises(StopError):
+        train([data], tmp_path / "warm", cfg, on_step=stop_at(2))
+    train([data], tmp_path / "warm", cfg, resume=True)
+    meta = load_checkpoint(tmp_path / "warm").meta
+    assert meta["init_from"]["step"] == CFG.steps and len(meta["init_from"]["weights"]) == 64
+    assert meta["train_config"]["init_from"] == str(tmp_path / "vg")
+
+
+def test_warm_start_from_nothing_or_another_architecture_is_refused_before_writing(
+    tmp_path: Path, data: Path
+) -> None:
+    base = {**CFG.to_dict(), "betas": CFG.betas}
+    with pytest.raises(UsageError, match="no such run"):
+        train([data], tmp_path / "a", TrainConfig(**{**base, "init_from": str(tmp_path / "x")}))
+    assert not (tmp_path / "a").exists()
+    src = train([data], tmp_path / "src", TrainConfig(**{**base, "steps": 2})).checkpoint
+    meta = json.loads((src / "meta.json").read_text())
+    meta["model_config"]["model"] = "vit"
+    (src / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="'vit' checkpoint into a 'mitas' model"):
+        train([data], tmp_path / "b", TrainConfig(**{**base, "init_from": str(tmp_path / "src")}))
+    assert not (tmp_path / "b").exists()

@@ -1,0 +1,61 @@
+"""Warm starts (``TrainConfig.init_from``): a new run that begins from another run's weights.
+
+The typical use is a larger sensor set started from a smaller one, e.g. V+G+E from a trained
+V+G: the wrist and GelSight stems, their embeddings, the DiT head and the mean prior's readouts
+are copied; Evetac's stem, embedding and readout keep their fresh initialisation. Only weights
+move: the optimiser state, the learning-rate schedule and the step count start afresh, and the
+new run computes its own normalisation statistics (the same as the source's when both train on
+the same episodes with the same seed and validation share).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+
+from mitas_data.errors import CheckpointError
+from mitas_data.training.checkpoint import Checkpoint, load_checkpoint
+
+#: Not copied: the count of stem-centre updates. Left at 0, the first update sets every centre
+#: to its first batch's mean (a copied count would start a new stem's centre at zero and move it
+#: at the slow running-mean rate).
+NOT_COPIED = frozenset({"encoder.centre_updates"})
+
+
+def load_source(source: Path, *, model_kind: str) -> Checkpoint:
+    """The newest weights of ``source`` (a run or checkpoint folder), checked to be of the
+    architecture ``model_kind`` (e.g. ``mitas``). Raises ``CheckpointError`` for another
+    architecture or a corrupt checkpoint; a missing folder is a ``UsageError``."""
+    src = load_checkpoint(Path(source), weights_only=True)
+    kind = src.meta.get("model_config", {}).get("model")
+    if kind != model_kind:
+        raise CheckpointError(
+            f"warm start from a {kind!r} checkpoint into a {model_kind!r} model", path=src.path
+        )
+    return src
+
+
+def warm_start(model: nn.Module, src: Checkpoint) -> dict[str, Any]:
+    """Copy into ``model`` every tensor of ``src`` (:func:`load_source`) whose name and shape it
+    shares, and return what was done: the source's ``path``, ``step`` and ``weights`` (sha256 of
+    its ``model.safetensors``), and the names ``copied``, ``fresh`` (this model's, not in the
+    source) and ``mismatched`` (same name, another shape). Raises ``CheckpointError`` when the
+    two share no tensor."""
+    own = model.state_dict()
+    shared = [k for k in src.model if k in own and k not in NOT_COPIED]
+    copied = sorted(k for k in shared if src.model[k].shape == own[k].shape)
+    if not copied:
+        raise CheckpointError("no weights of this model's names and shapes", path=src.path)
+    model.load_state_dict({k: src.model[k] for k in copied}, strict=False)
+    digest = hashlib.sha256((src.path / "model.safetensors").read_bytes()).hexdigest()
+    return {
+        "path": str(src.path),
+        "step": src.step,
+        "weights": digest,
+        "copied": copied,
+        "fresh": sorted(set(own) - set(src.model) - NOT_COPIED),
+        "mismatched": sorted(set(shared) - set(copied)),
+    }
