@@ -261,9 +261,10 @@ def _describe(m: Any) -> str:
 def _trained(run: Path, cfg: Any) -> bool:
     """Whether ``run`` holds a finished run of exactly ``cfg``."""
     from mitas_data.training.checkpoint import latest_checkpoint
+    from mitas_data.training.loop import config_diff
 
     cfg_path, metrics = run / "config.json", run / "metrics.jsonl"
-    if not cfg_path.exists() or json.loads(cfg_path.read_text()) != cfg.to_dict():
+    if not cfg_path.exists() or config_diff(json.loads(cfg_path.read_text()), cfg):
         return False
     if latest_checkpoint(run) is None or not metrics.exists():
         return False

@@ -32,7 +32,7 @@ from torch import nn
 from mitas_data.data.dataset import WindowDataset, to_model_batch, to_model_inputs
 from mitas_data.data.privileged import privileged_targets
 from mitas_data.data.stats import NormStats
-from mitas_data.errors import CheckpointError, UsageError
+from mitas_data.errors import CheckpointError, ConfigError, UsageError
 from mitas_data.model import MitasPolicy, ModelConfig, build_model
 from mitas_data.outputs import atomic_output
 from mitas_data.training.checkpoint import (
@@ -62,9 +62,8 @@ def check_run(out: Path, config: TrainConfig, *, resume: bool, force: bool) -> N
     cfg_path = out / CONFIG_FILE
     if cfg_path.exists():
         if resume:
-            saved = json.loads(cfg_path.read_text())
-            if saved != config.to_dict():
-                diff = sorted(k for k in saved if saved.get(k) != config.to_dict().get(k))
+            diff = config_diff(json.loads(cfg_path.read_text()), config)
+            if diff:
                 raise UsageError(
                     f"--resume with other options than the run's ({', '.join(diff)})", path=out
                 )
@@ -77,6 +76,17 @@ def check_run(out: Path, config: TrainConfig, *, resume: bool, force: bool) -> N
             )
     elif resume:
         raise UsageError("nothing to resume: the folder holds no run", path=out)
+
+
+def config_diff(saved: Mapping[str, Any], config: TrainConfig) -> list[str]:
+    """The options in which a run's saved ``config.json`` differs from ``config``, sorted. An
+    option the saved file lacks (written before the option existed) counts as its default."""
+    try:
+        resolved = TrainConfig.from_dict(saved).to_dict()
+    except ConfigError:  # options this mitas does not know: compared as they are
+        resolved = dict(saved)
+    now = config.to_dict()
+    return sorted(k for k in set(resolved) | set(now) if resolved.get(k) != now.get(k))
 
 
 def begin_run(out: Path, config: TrainConfig, *, resume: bool, from_step: int = 0) -> None:

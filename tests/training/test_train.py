@@ -531,3 +531,18 @@ def test_warm_start_from_nothing_or_another_architecture_is_refused_before_writi
     with pytest.raises(CheckpointError, match="'vit' checkpoint into a 'mitas' model"):
         train([data], tmp_path / "b", TrainConfig(**{**base, "init_from": str(tmp_path / "src")}))
     assert not (tmp_path / "b").exists()
+
+
+def test_a_run_saved_before_an_option_existed_resumes(tmp_path: Path, data: Path) -> None:
+    """A config.json without an option added since (here ``init_from``) reads as its default:
+    --resume continues, and another value of a saved option is still refused."""
+    with pytest.raises(StopError):
+        train([data], tmp_path / "old", CFG, on_step=stop_at(2))
+    path = tmp_path / "old" / "config.json"
+    saved = json.loads(path.read_text())
+    del saved["init_from"]
+    path.write_text(json.dumps(saved))
+    assert train([data], tmp_path / "old", CFG, resume=True).steps == CFG.steps
+    other = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "steps": 6})
+    with pytest.raises(UsageError, match=r"other options than the run's \(steps\)"):
+        train([data], tmp_path / "old", other, resume=True)
