@@ -9,6 +9,11 @@ first contact, and whether it entered. Printed per folder: attempts per rollout,
 first and of later attempts that enter, and the median |lateral| and |yaw| error at the first
 contact (the key enters only within ``CLEARANCE_MM + CHAMFER_MM`` = 0.65 mm and 5°).
 
+A second table follows what happens inside the keyway, over the rollouts whose key entered:
+how many succeed, the median |yaw error| at entry and at its largest while inserted, the median
+yaw the policy commanded while inserted (the sum of |dyaw|), and how many turned the key past
+5° there (success needs < 2° at 12 mm depth).
+
 Run: ``PYTHONPATH=. .venv/bin/python examples/contact_trace.py FOLDER [FOLDER ...]``.
 """
 
@@ -39,6 +44,9 @@ class Attempt:
 class Trace:
     success: bool
     attempts: list[Attempt] = field(default_factory=list)
+    entry_yaw_deg: float = math.nan  # |yaw error| when the key first entered
+    max_yaw_inside_deg: float = math.nan  # largest |yaw error| while inserted
+    dyaw_inside_deg: float = 0.0  # sum of |commanded dyaw| on steps that began inserted
 
 
 def replay(path: Path) -> Trace:
@@ -55,7 +63,14 @@ def replay(path: Path) -> Trace:
     trace, touching = Trace(success), False
     for a in actions.delta:
         mode_before = task.mode
+        if mode_before == "inserted":
+            trace.dyaw_inside_deg += abs(math.degrees(float(a[3])))
         env.step(a)
+        if task.mode == "inserted":
+            yaw_now = abs(math.degrees(task.errors(task.ee)[3]))
+            if math.isnan(trace.entry_yaw_deg):
+                trace.entry_yaw_deg = yaw_now
+            trace.max_yaw_inside_deg = max(yaw_now, np.nan_to_num(trace.max_yaw_inside_deg))
         touch = task.mode != "free"
         if touch and not touching:  # an arrival: the first contact of this attempt
             _, ey, _, eyaw = task.errors(task.ee)
@@ -79,8 +94,21 @@ def main(argv: list[str] | None = None) -> None:
         f"{entry:g}) | median abs yaw ° |"
     )
     print("|---|---|---|---|---|---|---|---|")
+    inside: list[str] = []
     for folder in args.folders:
         traces = [replay(p) for p in sorted(folder.glob("*.mcap"))]
+        went_in = [t for t in traces if not math.isnan(t.entry_yaw_deg)]
+        if went_in:
+            med = {
+                k: float(np.median([getattr(t, k) for t in went_in]))
+                for k in ("entry_yaw_deg", "max_yaw_inside_deg", "dyaw_inside_deg")
+            }
+            turned = sum(t.max_yaw_inside_deg > 5.0 for t in went_in)
+            inside.append(
+                f"| {folder} | {len(went_in)} | {sum(t.success for t in went_in)} "
+                f"| {med['entry_yaw_deg']:.2f} | {med['max_yaw_inside_deg']:.2f} "
+                f"| {med['dyaw_inside_deg']:.1f} | {turned} |"
+            )
         first = [t.attempts[0] for t in traces if t.attempts]
         later = [a for t in traces for a in t.attempts[1:]]
         lat = np.array([a.lateral_mm for a in first])
@@ -95,6 +123,13 @@ def main(argv: list[str] | None = None) -> None:
             f"| {n_att / max(len(traces), 1):.2f} | {share(first)} | {share(later)} "
             f"| {np.median(lat):.2f} ({np.mean(lat <= entry):.2f}) | {np.median(yaw):.2f} |"
         )
+    print(
+        "\n| folder | rollouts that entered | successes | median abs yaw ° at entry "
+        "| median of the largest abs yaw ° inside | median commanded abs dyaw ° inside "
+        "| turned past 5° inside |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(inside))
 
 
 if __name__ == "__main__":

@@ -65,6 +65,10 @@ class ModelConfig:
     # uncentred, it grows until it drowns what differs (False: the layout before centring)
     centre_stems: bool = False
     centre_momentum: float = 0.05  # EMA weight of each training step's mean token map
+    #: background-activity filter before the Evetac stem (stems.drop_isolated_events): event
+    #: cells with no other event cell in their 3 x 3 x 3 neighbourhood (leak and shot noise)
+    #: are zeroed, in training and deployment alike (False: the stack as windowed, the paper)
+    evetac_denoise: bool = False
 
     # --- DiT head ------------------------------------------------------------------------
     depth: int = 10  # DiT blocks L
@@ -127,6 +131,8 @@ class ModelConfig:
             raise ConfigError("must be > 0", field="mlp_ratio")
         if self.fusion_depth < 0 or self.extra_tokens < 0:
             raise ConfigError("must be >= 0", field="fusion_depth/extra_tokens")
+        if self.evetac_denoise and self.model != "mitas":
+            raise ConfigError("only MiTaS's Evetac stem filters its events", field="evetac_denoise")
         if self.model in ("vit", "vit-cnn") and self.sensors != ("wrist",):
             raise ConfigError(f"{self.model} is vision only (sensors V)", field="sensors")
         if self.cotrain:

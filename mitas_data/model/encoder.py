@@ -42,7 +42,7 @@ from torch import Tensor, nn
 from mitas_data.errors import DataError
 from mitas_data.model.config import TOKEN_GRIDS, ModelConfig
 from mitas_data.model.fusion import Encoder, SensorEmbedding, init_linear
-from mitas_data.model.stems import Stem2d, Stem3d
+from mitas_data.model.stems import Stem2d, Stem3d, drop_isolated_events
 from mitas_data.sensors import INPUT_SHAPES
 
 
@@ -95,6 +95,7 @@ class MitasEncoder(nn.Module):
         self.fusion = Encoder(d, config.heads, config.mlp_hidden, config.fusion_depth)
         init_linear(self.fusion)
         self.centred = config.centre_stems
+        self.denoise = config.evetac_denoise
         self.momentum = config.centre_momentum
         # the training steps' sum and count of stem token maps since the last update, per sensor
         self._acc: dict[str, tuple[Tensor, int]] = {}
@@ -106,7 +107,10 @@ class MitasEncoder(nn.Module):
 
     def _stem(self, obs: Mapping[str, Tensor], sensor: str) -> Tensor:
         """One sensor's stem output (B, N, D), centred when the model centres."""
-        z: Tensor = self.stems[sensor](obs[sensor])
+        x = obs[sensor]
+        if sensor == "evetac" and self.denoise:
+            x = drop_isolated_events(x)
+        z: Tensor = self.stems[sensor](x)
         if not self.centred:
             return z
         if self.training and torch.is_grad_enabled():

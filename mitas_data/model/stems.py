@@ -63,6 +63,60 @@ class Stem2d(nn.Module):
         return self.proj(self.stages(x)).flatten(2).transpose(1, 2)
 
 
+def drop_isolated_events(x: Tensor) -> Tensor:
+    """Background-activity filter on event stacks (B, 1, T, H, W): a cell with events (a
+    non-zero ON - OFF count) is kept only when another such cell lies in its 3 x 3 x 3
+    neighbourhood of frames x rows x columns; isolated cells, as the sensor's leak and shot
+    noise mostly are, become 0. Cells without events stay 0.
+
+    The stacks are sparse (about 50 event cells of 307,200 before contact), so the neighbours
+    are looked up among the event cells (:func:`_isolated_sparse`); an exported graph (ONNX)
+    takes the dense box sum, which gives the same result."""
+    if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():
+        return _isolated_dense(x)
+    return _isolated_sparse(x)
+
+
+def _isolated_dense(x: Tensor) -> Tensor:
+    support = (x != 0).to(x.dtype)
+    for dim in (2, 3, 4):  # a separable 3 x 3 x 3 box sum
+        n = support.shape[dim]
+        padded = nn.functional.pad(support, [0, 0] * (4 - dim) + [1, 1])
+        support = padded.narrow(dim, 0, n) + padded.narrow(dim, 1, n) + padded.narrow(dim, 2, n)
+    return x * (support > 1.5).to(x.dtype)  # the cell itself counts 1
+
+
+def _isolated_sparse(x: Tensor) -> Tensor:
+    _, c, t_len, h_len, w_len = x.shape
+    flat = x.reshape(-1)
+    cells = flat.nonzero().squeeze(1)  # linear indices of the event cells, ascending
+    if cells.numel() == 0:
+        return x
+    w, h = cells % w_len, (cells // w_len) % h_len
+    t = (cells // (w_len * h_len)) % (t_len * c)  # C = 1: frames do not cross samples
+    near = torch.zeros_like(cells, dtype=torch.bool)
+    for dt in (-1, 0, 1):
+        for dh in (-1, 0, 1):
+            for dw in (-1, 0, 1):
+                if dt == dh == dw == 0:
+                    continue
+                inside = (
+                    (t + dt >= 0)
+                    & (t + dt < t_len)
+                    & (h + dh >= 0)
+                    & (h + dh < h_len)
+                    & (w + dw >= 0)
+                    & (w + dw < w_len)
+                )
+                q = cells + (dt * h_len + dh) * w_len + dw
+                at = torch.searchsorted(cells, q).clamp_(max=cells.numel() - 1)
+                near |= inside & (cells[at] == q)
+    kept = cells[near]
+    out = torch.zeros_like(flat)
+    out[kept] = flat[kept]
+    return out.view_as(x)
+
+
 class Stem3d(nn.Module):
     """3D CNN stem for the Evetac stack: (B, 1, T=16, H, W) -> (B, N, D)."""
 
