@@ -4,11 +4,12 @@ Replays the first ``--episodes`` failed (``--succeeded``: successful) rollouts o
 ``eval_sim.json`` (the same resets and flow noise as ``mitas eval RUN --sim``, whose ``--seed``
 and ``--n-act`` it is given), and at every plan also plans from the same observation with the
 Evetac frames zeroed (no events), with the same flow noise. It prints, per sim contact mode
-(free, caught, inserted), the mean forward step of the plan's first action and the share of
-plans that back off (forward step < 0), with and without the events, and the median number of
-events in the Evetac window. With ``--zeroed N`` it instead runs the table's first N rollouts
-closed loop with the Evetac frames zeroed at every plan (the same resets and flow noise) and
-prints their success rate: how much the policy's closed-loop behaviour rests on its events.
+(free, caught, inserted), the mean forward step of the plan's first action, the share of
+plans that back off (forward step < 0) and the mean |yaw step| of the plan's first action,
+with and without the events, and the median number of events in the Evetac window. With
+``--zeroed N`` it instead runs the table's first N rollouts closed loop with the Evetac frames
+zeroed at every plan (the same resets and flow noise) and prints their success rate: how much
+the policy's closed-loop behaviour rests on its events.
 Rollout files go to a temporary folder.
 
 Run (from the repository root)::
@@ -75,13 +76,16 @@ class Counterfactual(Zeroed):
     def __init__(self, planner: Planner, env: Any) -> None:
         super().__init__(planner)
         self.env = env
-        self.log: list[tuple[str, float, float, float]] = []
+        self.log: list[tuple[str, float, float, float, float, float]] = []
 
     def plan(self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int) -> Any:
         acts = self.planner.plan(obs, seed=seed, index=index, flow_steps=flow_steps)
         alt = super().plan(obs, seed=seed, index=index, flow_steps=flow_steps)  # Evetac zeroed
         events = float(np.abs(obs["evetac"]).sum() / DEFAULT_EVENT_SCALE)
-        self.log.append((self.env.task.mode, acts[0, 0] * 1e3, alt[0, 0] * 1e3, events))
+        yaw, alt_yaw = abs(np.degrees(acts[0, 3])), abs(np.degrees(alt[0, 3]))
+        self.log.append(
+            (self.env.task.mode, acts[0, 0] * 1e3, alt[0, 0] * 1e3, events, yaw, alt_yaw)
+        )
         return acts
 
 
@@ -133,14 +137,15 @@ def main() -> None:
     kind = "successful" if args.succeeded else "failed"
     print(f"{args.run}: {len(failed)} {kind} rollouts (reset seed {seed}, n_act {n_act})")
     head = "| mode | plans | forward step, mm (events / zeroed) | back off (events / zeroed) "
-    print(head + "| events |")
-    print("|---|---|---|---|---|")
+    print(head + "| abs yaw step, ° (events / zeroed) | events |")
+    print("|---|---|---|---|---|---|")
     for mode in ("free", "caught", "inserted"):
-        rows = np.array([r[1:] for r in spy.log if r[0] == mode], float).reshape(-1, 3)
+        rows = np.array([r[1:] for r in spy.log if r[0] == mode], float).reshape(-1, 5)
         if len(rows):
             print(
                 f"| {mode} | {len(rows)} | {rows[:, 0].mean():.2f} / {rows[:, 1].mean():.2f} | "
                 f"{np.mean(rows[:, 0] < 0):.0%} / {np.mean(rows[:, 1] < 0):.0%} | "
+                f"{rows[:, 3].mean():.2f} / {rows[:, 4].mean():.2f} | "
                 f"{np.median(rows[:, 2]):.0f} |"
             )
 
