@@ -62,6 +62,9 @@ class TrainConfig:
     #: initialisation, e.g. V+G+E's Evetac branch when starting from a trained V+G. The optimiser
     #: and the schedule start afresh. "" = from scratch.
     init_from: str = ""
+    #: with ``init_from``: the copied parameters stay as they are and only the fresh ones train
+    #: (for V+G+E from V+G: Evetac's stem, embedding and prior readout); False: all of them train
+    freeze_copied: bool = False
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "val_batches"):
@@ -77,6 +80,10 @@ class TrainConfig:
         for name in ("event_drop", "event_noise"):
             if not 0 <= float(getattr(self, name)) < 1:
                 raise ConfigError(f"must be in [0, 1), got {getattr(self, name)}", field=name)
+        if self.freeze_copied and not self.init_from:
+            raise ConfigError(
+                "freezes the weights a warm start copies: set init_from", field="freeze_copied"
+            )
         if not 0 <= self.val_fraction < 1:
             raise ConfigError(f"must be in [0, 1), got {self.val_fraction}", field="val_fraction")
         if self.model not in MODEL_KINDS:

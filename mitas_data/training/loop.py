@@ -46,7 +46,7 @@ from mitas_data.training.config import TrainConfig, model_config_from_json
 from mitas_data.training.distributed import Dist, unwrap, wrap
 from mitas_data.training.objective import policy_loss
 from mitas_data.training.sampling import StepBatchSampler, start_pool, step_generator
-from mitas_data.training.warm import load_source, warm_start
+from mitas_data.training.warm import freeze, load_source, warm_start
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
@@ -386,6 +386,8 @@ def train(
             meta["init_from"] = ckpt.meta["init_from"]
     elif source is not None:  # a fresh warm-started run (a resumed one has them in ckpt)
         meta["init_from"] = warm_start(policy, source)
+    if config.freeze_copied:  # fresh or resumed: the same parameters stay fixed
+        meta["init_from"]["frozen"] = freeze(policy, meta["init_from"]["copied"])
     model = wrap(policy, env, dev)
     log = _Log(out, env)
     loss_v, val_v, last_ckpt = float("nan"), None, latest_checkpoint(out)

@@ -59,3 +59,15 @@ def warm_start(model: nn.Module, src: Checkpoint) -> dict[str, Any]:
         "fresh": sorted(set(own) - set(src.model) - NOT_COPIED),
         "mismatched": sorted(set(shared) - set(copied)),
     }
+
+
+def freeze(model: nn.Module, names: list[str]) -> int:
+    """Stop training the parameters of ``model`` named in ``names`` (a :func:`warm_start`'s
+    ``copied``; buffers among them are ignored); returns how many parameters were frozen."""
+    chosen = set(names)
+    frozen = 0
+    for name, p in model.named_parameters():
+        if name in chosen:
+            p.requires_grad_(False)
+            frozen += 1
+    return frozen

@@ -546,3 +546,30 @@ def test_a_run_saved_before_an_option_existed_resumes(tmp_path: Path, data: Path
     other = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "steps": 6})
     with pytest.raises(UsageError, match=r"other options than the run's \(steps\)"):
         train([data], tmp_path / "old", other, resume=True)
+
+
+def test_a_frozen_warm_start_trains_only_the_fresh_weights(tmp_path: Path, data: Path) -> None:
+    from mitas_data.model import build_model
+
+    base = {**CFG.to_dict(), "betas": CFG.betas}
+    vg_run = train([data], tmp_path / "vg", TrainConfig(**{**base, "sensors": "V+G"}))
+    vg = load_checkpoint(vg_run.checkpoint).model
+    cfg = TrainConfig(**{**base, "init_from": str(tmp_path / "vg"), "freeze_copied": True})
+    with pytest.raises(StopError):
+        train([data], tmp_path / "warm", cfg, on_step=stop_at(2))
+    train([data], tmp_path / "warm", cfg, resume=True)  # the resumed steps keep them frozen
+    ck = load_checkpoint(tmp_path / "warm")
+    torch.manual_seed(CFG.seed)  # the run's initialisation, as the loop draws it
+    init = build_model(cfg.model_config())
+    params = {n for n, _ in init.named_parameters()}
+    copied = [k for k in ck.meta["init_from"]["copied"] if k in params]
+    fresh = [k for k in ck.meta["init_from"]["fresh"] if k in params]
+    assert ck.meta["init_from"]["frozen"] == len(copied) > 0
+    assert all(torch.equal(ck.model[k], vg[k]) for k in copied)
+    assert fresh and all("evetac" in k for k in fresh)
+    assert any(not torch.equal(ck.model[k], init.state_dict()[k]) for k in fresh)
+    free = TrainConfig(**{**base, "init_from": str(tmp_path / "vg")})
+    unfrozen = load_checkpoint(train([data], tmp_path / "all", free).checkpoint).model
+    assert any(not torch.equal(unfrozen[k], vg[k]) for k in copied)
+    with pytest.raises(ConfigError, match="init_from"):
+        TrainConfig(freeze_copied=True)
