@@ -318,8 +318,13 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
             f"**Warm start** (`--warm-from {w['from']}`): {', '.join(w['variants'])} "
             f"{'begins' if len(w['variants']) == 1 else 'begin'} from the trained "
             f"{w['from']} run's weights (`mitas train --init-from`: every tensor of the same "
-            "name and shape is copied; Evetac's stem, embedding and readout start fresh), then "
-            f"{w['steps']} steps with [`{w['recipe']}`]"
+            "name and shape is copied; Evetac's stem, embedding and readout start fresh"
+            + (
+                "; the copied weights stay frozen, only the fresh ones train"
+                if w.get("frozen")
+                else ""
+            )
+            + f"), then {w['steps']} steps with [`{w['recipe']}`]"
             f"({os.path.relpath(w['recipe_path'], path.parent)}). Their training time in the "
             f"table is theirs alone: the {w['from']} run they start from is in its own row.",
             "",
@@ -692,6 +697,7 @@ def main(argv: list[str] | None = None) -> int:
                 "recipe": args.warm_config.name,
                 "recipe_path": str(args.warm_config),
                 "steps": _expected_config(args.warm_config, "V+G+E", False, None, 0).steps,
+                "frozen": tomllib.loads(args.warm_config.read_text()).get("freeze_copied", False),
             }
             if warm
             else None,
