@@ -45,7 +45,7 @@ class Trace:
     success: bool
     attempts: list[Attempt] = field(default_factory=list)
     entry_yaw_deg: float = math.nan  # |yaw error| when the key first entered
-    max_yaw_inside_deg: float = math.nan  # largest |yaw error| while inserted
+    max_yaw_inside_deg: float = 0.0  # largest |yaw error| while inserted
     dyaw_inside_deg: float = 0.0  # sum of |commanded dyaw| on steps that began inserted
 
 
@@ -70,7 +70,7 @@ def replay(path: Path) -> Trace:
             yaw_now = abs(math.degrees(task.errors(task.ee)[3]))
             if math.isnan(trace.entry_yaw_deg):
                 trace.entry_yaw_deg = yaw_now
-            trace.max_yaw_inside_deg = max(yaw_now, np.nan_to_num(trace.max_yaw_inside_deg))
+            trace.max_yaw_inside_deg = max(yaw_now, trace.max_yaw_inside_deg)
         touch = task.mode != "free"
         if touch and not touching:  # an arrival: the first contact of this attempt
             _, ey, _, eyaw = task.errors(task.ee)

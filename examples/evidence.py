@@ -675,6 +675,7 @@ def main(argv: list[str] | None = None) -> int:
     held = work / "episodes" / "heldout"
     rollout_seed = args.seed + 777_000
     cfg0 = _expected_config(args.config, "V+G+E", False, args.steps, args.train_seed)
+    warm_cfg = _expected_config(args.warm_config, "V+G+E", False, None, 0) if warm else None
     res: dict[str, Any] = {
         "status": "running",
         "command": "PYTHONPATH=. .venv/bin/python examples/evidence.py "
@@ -696,10 +697,10 @@ def main(argv: list[str] | None = None) -> int:
                 "variants": sorted(warm),
                 "recipe": args.warm_config.name,
                 "recipe_path": str(args.warm_config),
-                "steps": _expected_config(args.warm_config, "V+G+E", False, None, 0).steps,
-                "frozen": tomllib.loads(args.warm_config.read_text()).get("freeze_copied", False),
+                "steps": warm_cfg.steps,
+                "frozen": warm_cfg.freeze_copied,
             }
-            if warm
+            if warm_cfg is not None
             else None,
             "rollouts": args.rollouts,
             "rollout_seed": rollout_seed,
