@@ -43,6 +43,7 @@ class Zeroed:
         self.planner = planner
         self.sensors, self.window = planner.sensors, planner.window
         self.horizon, self.trained_tasks = planner.horizon, planner.trained_tasks
+        self.trained_revisions = planner.trained_revisions
 
     def plan(self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int) -> Any:
         quiet = {**obs, "evetac": np.zeros_like(obs["evetac"])}

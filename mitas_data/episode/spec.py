@@ -100,6 +100,9 @@ OUTCOME_RECORD: Final = "mitas.outcome"
 #: Outcome key of simulated-rig episodes: the contact force on the held object (N) at each
 #: ``/ee_pose`` sample, comma-separated, one value per pose (privileged: read by ``mitas probe``).
 CONTACT_FORCE_KEY: Final = "contact_force_n"
+#: ``mitas.episode`` key of simulated-rig episodes: the task's physics revision
+#: (``Task.revision``; absent in episodes recorded before it existed: revision 1).
+TASK_REVISION_KEY: Final = "task_revision"
 
 #: Attachments holding the no-contact reference frames (PNG, lossless).
 GELSIGHT_REFERENCE: Final = "gelsight_reference.png"

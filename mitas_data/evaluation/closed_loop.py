@@ -171,6 +171,27 @@ def policy_actor(
     return act
 
 
+def revision_mismatch(trained: dict[str, list[str]] | None, task: str, current: int) -> str:
+    """Why a run trained on sim episodes of ``trained`` revisions (per task; None: not
+    recorded) may not meet its figures on ``task`` at revision ``current``; "" when it should."""
+    if trained is None:
+        if current == 1:
+            return ""
+        return (
+            f"the checkpoint does not record the {task} revision of its training episodes "
+            f"(runs trained before 2026-12-24 do not); the sim's {task} is at revision "
+            f"{current}, and a run trained on an earlier one may score differently "
+            f"(see the task's docstring)"
+        )
+    seen = trained.get(task)
+    if seen is None or seen == [str(current)]:
+        return ""
+    return (
+        f"trained on {task} episodes of revision {', '.join(seen)}; the sim's {task} is at "
+        f"revision {current} (see the task's docstring)"
+    )
+
+
 def evaluate_sim(
     run: str | Path,
     *,
@@ -205,6 +226,9 @@ def evaluate_sim(
             stacklevel=2,
         )
     env = make_env(task, seed=seed)
+    mismatch = revision_mismatch(planner.trained_revisions, task, env.task.revision)
+    if mismatch:
+        warnings.warn(f"{run}: {mismatch}", stacklevel=2)
     targets = episode_targets(out, episodes, overwrite=overwrite)
     rollouts: list[Rollout] = []
     for i, path in enumerate(targets):

@@ -22,7 +22,9 @@ resizing, event stacking over 16 frames) stays outside: it is the data layer's j
 PC as in training. Metadata keys: ``mitas.format``, ``mitas.sensors``, ``mitas.flow_steps``,
 ``mitas.horizon``, ``mitas.action_dim``, ``mitas.window`` (WindowConfig JSON),
 ``mitas.action_stats`` (min/max JSON), ``mitas.model`` (label), ``mitas.source`` (the
-checkpoint's name and SHA-256 of its weights), ``mitas.trained_tasks``.
+checkpoint's name and SHA-256 of its weights), ``mitas.trained_tasks``,
+``mitas.trained_revisions`` (the sim task revisions of the training episodes, JSON; absent for a
+run that does not record them).
 
 Float32 throughout. int8 weights were measured and left out: ONNX Runtime's weight-only int8
 MatMul (MatMulNBits, 32 weights per scale) ran the paper's V+G+E plan 1.33x *slower* than
@@ -143,6 +145,8 @@ def export_onnx(
         ),
         "mitas.trained_tasks": json.dumps(loaded.trained_tasks),
     }
+    if loaded.trained_revisions is not None:
+        meta["mitas.trained_revisions"] = json.dumps(loaded.trained_revisions)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.part")
     try:

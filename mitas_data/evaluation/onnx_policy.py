@@ -234,6 +234,10 @@ class OnnxPolicy:
         self.action_min = np.asarray(stats["min"], np.float32)
         self.action_max = np.asarray(stats["max"], np.float32)
         self.trained_tasks: list[str] = json.loads(meta.get("mitas.trained_tasks", "[]"))
+        revs = meta.get("mitas.trained_revisions")
+        self.trained_revisions: dict[str, list[str]] | None = (
+            None if revs is None else json.loads(revs)
+        )
         self.label = meta.get("mitas.model", "")
 
     def _feeds(self, obs: Mapping[str, Any], noise: NDArray[np.float32]) -> dict[str, Any]:

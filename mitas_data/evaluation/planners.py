@@ -32,6 +32,7 @@ class Planner(Protocol):
     window: WindowConfig
     horizon: int
     trained_tasks: list[str]
+    trained_revisions: dict[str, list[str]] | None
 
     def plan(
         self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int
@@ -50,6 +51,7 @@ class TorchPlanner:
         self.window = loaded.window
         self.horizon = loaded.policy.config.horizon
         self.trained_tasks = loaded.trained_tasks
+        self.trained_revisions = loaded.trained_revisions
         self.device = next(loaded.policy.parameters()).device
 
     def plan(

@@ -41,6 +41,13 @@ class LoadedRun:
         """The tasks of the episodes the run was trained on (empty when not recorded)."""
         return list(self.checkpoint.meta.get("data", {}).get("tasks") or [])
 
+    @property
+    def trained_revisions(self) -> dict[str, list[str]] | None:
+        """Per task, the sim task revisions of its training episodes (``Task.revision``); None
+        for a checkpoint written before runs recorded them."""
+        revs = self.checkpoint.meta.get("data", {}).get("task_revisions")
+        return None if revs is None else {str(t): [str(r) for r in v] for t, v in revs.items()}
+
 
 def load_run(run: str | Path, *, device: str = "cpu") -> LoadedRun:
     """Load the newest checkpoint of ``run`` (or a checkpoint folder). Never unpickles."""

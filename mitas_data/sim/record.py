@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mitas_data.episode import EpisodeInfo, EpisodeWriter, SensorInfo, partial_path
-from mitas_data.episode.spec import CONTACT_FORCE_KEY
+from mitas_data.episode.spec import CONTACT_FORCE_KEY, TASK_REVISION_KEY
 from mitas_data.errors import InterruptedByUserError, OutputExistsError, SimError
 from mitas_data.sim.config import SimConfig
 from mitas_data.sim.env import Samples, SimEnv, StepResult, make_env
@@ -371,6 +371,7 @@ def record_sim_episode(
         extra={
             "seed": str(ep_seed),
             "dataset_seed": str(seed),
+            TASK_REVISION_KEY: str(env.task.revision),
             **(noise.metadata() if noise is not None and act is None else {}),
             **(labels.metadata() if labels is not None else {}),
             **_expert_metadata(env, act, labels),

@@ -243,15 +243,26 @@ def validation_loss(
     return float(np.mean(losses))
 
 
-def _tasks(paths: list[Path]) -> list[str]:
-    """The tasks of the training episodes (their metadata), sorted."""
+def _task_data(paths: list[Path]) -> dict[str, Any]:
+    """The tasks of the training episodes (their metadata), sorted, and for the simulated rig's
+    episodes the task revisions they were recorded at (``Task.revision``; unrecorded: 1)."""
     from mitas_data.episode import EpisodeReader
+    from mitas_data.episode.spec import TASK_REVISION_KEY
 
-    tasks = set()
+    tasks: set[str] = set()
+    revisions: dict[str, set[str]] = {}
     for path in paths:
         with EpisodeReader(path) as ep:
             tasks.add(ep.info.task)
-    return sorted(tasks)
+            if ep.info.rig == "sim":
+                rev = ep.info.extra.get(TASK_REVISION_KEY, "1")
+                revisions.setdefault(ep.info.task, set()).add(rev)
+    return {
+        "tasks": sorted(tasks),
+        "task_revisions": {
+            t: sorted(r, key=lambda v: (len(v), v)) for t, r in sorted(revisions.items())
+        },
+    }
 
 
 def _run_meta(config: TrainConfig, train_ds: WindowDataset) -> dict[str, Any]:
@@ -265,7 +276,7 @@ def _run_meta(config: TrainConfig, train_ds: WindowDataset) -> dict[str, Any]:
         "data": {
             "episodes": [str(p) for p in train_ds.episodes],
             "fingerprint": train_ds.fingerprint(),
-            "tasks": _tasks(train_ds.episodes),
+            **_task_data(train_ds.episodes),
         },
         "windows": train_ds.describe(),
     }

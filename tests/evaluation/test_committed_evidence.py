@@ -33,3 +33,17 @@ def test_committed_run_loads_with_the_sensors_it_is_named_after(run: Path) -> No
         assert len(rollouts) == js["episodes"]
         assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
         assert all(not str(r.get("path", "")).startswith("/") for r in rollouts)  # no local paths
+
+
+def test_a_run_trained_before_task_revisions_warns_at_eval(tmp_path: Path) -> None:
+    """Checkpoints written before runs recorded the sim task revision (every folder before
+    key_insertion's rigid keyway walls) cannot tell which physics they learnt: `mitas eval
+    --sim` says so instead of silently scoring them on the current physics."""
+    from mitas_data.evaluation.closed_loop import evaluate_sim
+    from mitas_data.sim.tasks.key_insertion import KeyInsertion
+
+    run = EVIDENCE / "key_insertion-push1600-warm" / "V"
+    assert load_run(run).trained_revisions is None
+    assert KeyInsertion.revision >= 2
+    with pytest.warns(UserWarning, match="does not record the key_insertion revision"):
+        evaluate_sim(run, episodes=1, out=tmp_path / "sim", max_steps=2, seed=1)

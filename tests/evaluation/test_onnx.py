@@ -343,3 +343,25 @@ def test_exported_graph_maps_a_companded_chunk_back(tmp_path: Path) -> None:
     np.testing.assert_allclose(graph.chunk(obs, x0), want, atol=1e-5, rtol=0)
     np.testing.assert_allclose(want, np.sign(raw) * raw**2, atol=1e-5, rtol=0)
     assert np.abs(want - raw).max() > 1e-3  # the companding is not the identity here
+
+
+def test_runs_and_exports_record_the_sim_task_revision(trained: tuple[Path, Path, Path]) -> None:
+    """Every sim episode records its task's physics revision; a run keeps those of its training
+    episodes, an export carries them, and a mismatch with the sim is put in words."""
+    from mitas_data.episode import EpisodeReader
+    from mitas_data.evaluation.closed_loop import revision_mismatch
+    from mitas_data.sim.tasks.key_insertion import KeyInsertion
+
+    eps, run, onnx_path = trained
+    current = str(KeyInsertion.revision)
+    for path in sorted(eps.glob("*.mcap")):
+        with EpisodeReader(path) as ep:
+            assert ep.info.extra["task_revision"] == current
+    assert load_run(run).trained_revisions == {"key_insertion": [current]}
+    assert OnnxPolicy(onnx_path, threads=1).trained_revisions == {"key_insertion": [current]}
+    assert revision_mismatch({"key_insertion": [current]}, "key_insertion", int(current)) == ""
+    assert revision_mismatch({"wiping": ["1"]}, "key_insertion", 2) == ""  # not trained on it
+    older = revision_mismatch({"key_insertion": ["1", "2"]}, "key_insertion", 2)
+    assert "revision 1, 2" in older and "at revision 2" in older
+    assert "does not record" in revision_mismatch(None, "key_insertion", 2)
+    assert revision_mismatch(None, "wiping", 1) == ""  # never revised: nothing to doubt

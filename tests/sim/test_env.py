@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import cv2
 import numpy as np
@@ -289,3 +290,41 @@ def test_key_steady_expert_advances_near_the_wall_where_the_gated_one_holds() ->
     assert steady[0] == pytest.approx(0.7, abs=0.05)  # mm, forward
     assert gated[0] == pytest.approx(0.0, abs=0.05)
     assert steady[2] == pytest.approx(gated[2]) and steady[2] < -0.3  # both servo down
+
+
+def test_keyway_walls_hold_the_blade_and_a_twist_turns_the_key_in_the_fingers() -> None:
+    """The keyway walls are rigid: a blade 6 mm in turns at most atan(clearance / depth). A
+    commanded turn beyond that twists the gel up to the grasp's torsional friction limit, the
+    couple of wall forces jams the push, and past the limit the key turns in the fingers (the
+    in-hand yaw changes, GelSight casts the new pose). Turning back frees the blade."""
+    from mitas_data.sim.tasks.key_insertion import CLEARANCE_MM
+
+    env = make_env("key_insertion", seed=0)
+    env.reset(seed=0)
+    task: Any = env.task
+    while task.mode != "inserted" or task.depth < 6.0:
+        assert not env.step(env.expert_action()).done
+    g = task.grasp
+    cap = g.friction * 2 * task.grip_n * g.torque_radius_mm / g.rot_stiffness_nmm_per_rad
+    before, depth, e0 = task.in_hand[2], task.depth, task.errors(task.ee)[3]
+    turned = 0.0
+    for _ in range(4):  # 4 x 1.7 deg against the walls, no push
+        env.step(np.array([0.0, 0.0, 0.0, 0.03]))
+        turned += 0.03
+        limit = math.atan2(CLEARANCE_MM, task.depth)
+        assert abs(task.key_yaw_error()) <= limit + 1e-9
+        assert abs(task.twist) <= cap + 1e-12
+    slip = task.in_hand[2] - before
+    # held at the walls' limit with the gel at its friction limit: the rest of the turn slipped
+    assert slip == pytest.approx(-(e0 + turned - limit - cap), abs=1e-9)
+    assert abs(slip) > math.radians(2.0)
+    assert env._height_pose == task.in_hand  # GelSight casts the slipped grasp
+    assert task.metrics()["in_hand_slip_deg"] == f"{math.degrees(slip):.3f}"
+    for _ in range(3):  # pushing 2 mm per step with the gel twisted at its limit: jammed
+        env.step(np.array([0.002, 0.0, 0.0, 0.0]))
+    assert task.depth < depth + 0.5
+    while True:  # the expert reads the new grasp, turns back and finishes
+        r = env.step(env.expert_action())
+        if r.done:
+            break
+    assert r.success and task.depth >= 12.0

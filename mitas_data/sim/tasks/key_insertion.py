@@ -2,9 +2,23 @@
 
 The lock sits in a wall (normal -x) with a horizontal keyway, 0.25 mm clearance per side and a
 0.4 mm entry chamfer. Arriving outside the chamfer catches the rim (force rises, no progress, an
-impact burst in the events); a yaw error binds the blade against the keyway walls as it goes
-deeper (friction rises until the arm's push cannot overcome it); five spring pins click as the
-bitting slides past them. Success: tip depth >= 12 mm with key yaw error < 2 deg.
+impact burst in the events); five spring pins click as the bitting slides past them. Success: tip
+depth >= 12 mm with the key's yaw error < 2 deg.
+
+The keyway walls are rigid: a blade d mm in turns at most atan(0.25 / d) in it (1.19 deg at the
+success depth). A commanded yaw beyond that twists the gel (the grasp's rotational stiffness,
+4,000 N mm/rad), and the couple of wall forces that holds the twist rubs against the push: a
+twisted blade jams, harder the shallower it is. Past the grasp's torsional friction limit (102 N mm
+at 20 N grip: 1.47 deg of twist) the key turns in the fingers; the in-hand yaw changes and GelSight
+casts the new grasp (``metrics()["in_hand_slip_deg"]``). See ``KeyInsertion._wall_twist``.
+
+Until 2026-12-24 the walls were soft (10 N per mm of blade-wall interference) and the key followed
+the arm's yaw through them: a blade 12 mm in could sit 5 deg off, 0.8 mm inside the steel, and the
+success check read that yaw. Changed because steel does not give 0.8 mm: in a real lock the grasp is
+the compliant part. Measured with the change on the same 50 resets (seed 777000), the committed
+checkpoints of docs/evidence/key_insertion-push1600-warm, trained on demos of the soft walls: V 4 ->
+6/50, V+G 39 -> 42/50, V+G+E 29 -> 40/50; the expert 100/100 on resets 0-99 either way, and run
+blind (the nominal grasp) 18 -> 15/200 on resets 100-299.
 
 The wall is tiled (25 mm tiles, grout lines fixed in the world, not to the lock). A flat,
 featureless wall would make the wrist camera's yaw nearly unobservable: a pan of the camera moves
@@ -34,7 +48,6 @@ CHAMFER_MM = 0.4
 ENTRY_YAW_RAD = math.radians(5.0)
 SUCCESS_DEPTH_MM = 12.0
 SUCCESS_YAW_RAD = math.radians(2.0)
-BIND_STIFFNESS = 10.0  # N per mm of blade-wall interference
 SLIDE_FRICTION = 0.5
 PIN_FORCE_N = 0.35  # spring pins' sliding resistance
 PIN_DEPTHS_MM = (2.5, 5.5, 8.5, 11.5, 14.5)
@@ -77,6 +90,8 @@ class KeyInsertion(Task):
         "pin clicks in the events"
     )
     max_steps = 150
+    #: 1: soft keyway walls (until 2026-12-24); 2: rigid walls, gel twist and slip in the grasp
+    revision = 2
 
     def mesh(self) -> trimesh.Trimesh:
         from mitas_data.sim.meshes import key_mesh  # trimesh loads on first use
@@ -104,6 +119,7 @@ class KeyInsertion(Task):
         self.osc.q = self.osc.v = 0.0
         self.mode = "free"  # free | caught | inserted
         self.depth = 0.0
+        self.twist = 0.0  # gel twist against the keyway walls, rad (see _wall_twist)
         self.catches = 0
         self.max_depth = 0.0
         self.slipped_out = False
@@ -149,6 +165,7 @@ class KeyInsertion(Task):
         d_cmd, ey, ez, eyaw = self.errors(cmd)
         fx = fy = fz = 0.0
         bind_torque = 0.0
+        self.twist = 0.0
         entry = CLEARANCE_MM + CHAMFER_MM
         aligned = abs(ey) <= entry and abs(ez) <= entry and abs(eyaw) <= ENTRY_YAW_RAD
         if self.mode == "free" and d_cmd > 0.0:
@@ -175,7 +192,7 @@ class KeyInsertion(Task):
             fy = -k_eff * lat * math.copysign(1.0, ey)
             fz = -k_eff * ver * math.copysign(1.0, ez)
             reach = min(max(self.depth, 0.0), TIP_MM)
-            bind = BIND_STIFFNESS * max(reach * abs(math.tan(eyaw)) - CLEARANCE_MM, 0.0)
+            bind, twist = self._wall_twist(eyaw, reach)
             resist = PIN_FORCE_N + SLIDE_FRICTION * (bind + abs(fy) + abs(fz))
             prev = self.depth
             if d_cmd >= prev:
@@ -183,7 +200,7 @@ class KeyInsertion(Task):
             else:
                 new = min(prev, d_cmd + resist / k_eff)
             fx = k_eff * (d_cmd - new)
-            bind_torque = -math.copysign(bind * reach * 0.5, eyaw)
+            bind_torque = twist * g.rot_stiffness_nmm_per_rad
             for p in PIN_DEPTHS_MM:
                 if (prev < p <= new) or (new < p <= prev):
                     self.osc.kick(PIN_KICK_MM_S * (1.0 if new > prev else -1.0))
@@ -193,6 +210,7 @@ class KeyInsertion(Task):
             self.max_depth = max(self.max_depth, new)
             if new <= 0.0 and d_cmd <= 0.0:
                 self.mode, self.depth = "free", 0.0
+            self.twist = twist
         # the wall's force on the object is (-fx, fy, fz) at the tip; the arm yields along it
         kr = g.robot_stiffness_n_per_mm
         self.ee = (cmd[0] - fx / kr, cmd[1] + fy / kr, cmd[2] + fz / kr, cmd[3])
@@ -205,23 +223,53 @@ class KeyInsertion(Task):
         self.osc.step()
         return self.state()
 
+    def _wall_twist(self, eyaw: float, reach: float) -> tuple[float, float]:
+        """The keyway walls' hold on a blade ``reach`` mm deep whose commanded yaw error is
+        ``eyaw`` rad: (wall normal force N, gel twist rad).
+
+        The walls are rigid: the blade turns at most ``atan(CLEARANCE_MM / reach)`` in the
+        keyway. A commanded yaw beyond that twists the gel (the grasp's rotational stiffness)
+        until its torque reaches the grasp's torsional friction limit; past it the key turns in
+        the fingers (gross slip: ``in_hand`` yaw changes, GelSight sees the new pose). The torque
+        is held by a couple of wall forces ``reach / 2`` apart, whose friction resists the push.
+        """
+        g = self.grasp
+        limit = math.atan2(CLEARANCE_MM, reach)
+        excess = abs(eyaw) - limit
+        if excess <= 0.0:
+            return 0.0, 0.0
+        sign = math.copysign(1.0, eyaw)
+        cap = g.friction * 2.0 * self.grip_n * g.torque_radius_mm / g.rot_stiffness_nmm_per_rad
+        if excess > cap:  # the key turns in the fingers
+            u, v, th = self.in_hand
+            self.in_hand = (u, v, th - sign * (excess - cap))
+            excess = cap
+        torque = g.rot_stiffness_nmm_per_rad * excess
+        return torque / (0.5 * reach), -sign * excess
+
+    def key_yaw_error(self) -> float:
+        """The key's yaw error w.r.t. the keyway, rad: the arm's and grasp's, less the gel's
+        twist against the keyway walls."""
+        return wrap(self.errors(self.ee)[3] + self.twist)
+
     # --- outcome -------------------------------------------------------------------------------
     def success(self) -> bool:
         return (
             self.mode == "inserted"
             and self.depth >= SUCCESS_DEPTH_MM
-            and abs(self.errors(self.ee)[3]) < SUCCESS_YAW_RAD
+            and abs(self.key_yaw_error()) < SUCCESS_YAW_RAD
         )
 
     def metrics(self) -> dict[str, str]:
         return {
             "inserted_depth_mm": f"{self.depth:.2f}",
             "max_depth_mm": f"{self.max_depth:.2f}",
-            "yaw_error_deg": f"{math.degrees(self.errors(self.ee)[3]):.2f}",
+            "yaw_error_deg": f"{math.degrees(self.key_yaw_error()):.2f}",
             "rim_catches": str(self.catches),
             "in_hand_u_mm": f"{self.in_hand0[0]:.3f}",
             "in_hand_v_mm": f"{self.in_hand0[1]:.3f}",
             "in_hand_yaw_deg": f"{math.degrees(self.in_hand0[2]):.3f}",
+            "in_hand_slip_deg": f"{math.degrees(self.in_hand[2] - self.in_hand0[2]):.3f}",
         }
 
     def polygons(self) -> list[Polygon]:
@@ -250,12 +298,14 @@ class KeyInsertion(Task):
     #: caught the tip, which touch senses. Near the wall its advance does not depend on a
     #: sub-millimetre quantity a camera cannot read, so a policy can copy it. Measured (the law run
     #: with a perception error, 60 resets each; examples/expert_gate.py): with a 0.5 mm / 2 deg
-    #: bias and 0.3 mm / 1 deg jitter in its reading of the keyway and grasp, 45 % success against
+    #: bias and 0.3 mm / 1 deg jitter in its reading of the keyway and grasp, 37 % success against
     #: 0 % for the gated law (which waits in front of the wall for an alignment it never reads),
-    #: and 78 % with the firmer push in the keyway (``expert_push_mm`` 2.0 instead of 0.7: a push
-    #: of up to 1.78 N pushes a blade through at 12 mm with up to 2.5 deg of yaw error, where
-    #: 0.7 mm stalls from 1.45 deg); with the exact state 100 %, no rim catch, 34 steps (61 at
-    #: 0.7 mm). Run blind (the nominal grasp) 10 % (8.5 % at 0.7 mm; 200 resets).
+    #: and 75 % with the firmer push in the keyway (``expert_push_mm`` 2.0 instead of 0.7: a push
+    #: of up to 1.78 N pushes a blade through at 12 mm with up to 1.47 deg of yaw error, the walls'
+    #: 1.19 deg plus the gel's twist, where 0.7 mm stalls from 1.26 deg); with the exact state
+    #: 100 %, no rim catch, 34 steps (61 at 0.7 mm). Run blind (the nominal grasp) 7.5 % (200
+    #: resets). Figures of task revision 2 (rigid keyway walls); under revision 1: 45 %, 78 %,
+    #: 2.5 deg, 1.45 deg and 10 %.
     #: ``"feedback"``: the same law with the gate: hold in front of the wall until aligned to
     #: 0.15-0.3 mm and 0.5-1 deg. Measured (200 resets, push 0.7): 100 %, 0 rim catches, 61 steps;
     #: run blind (the nominal grasp, all a camera can know) 5 %. A 2×256 MLP cloned from 200 of
