@@ -328,3 +328,4 @@ def test_keyway_walls_hold_the_blade_and_a_twist_turns_the_key_in_the_fingers() 
         if r.done:
             break
     assert r.success and task.depth >= 12.0
+    assert task._wall_twist(math.radians(100.0), 0.0) == (0.0, 0.0)  # at the mouth: no hold

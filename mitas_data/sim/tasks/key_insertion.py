@@ -236,7 +236,7 @@ class KeyInsertion(Task):
         g = self.grasp
         limit = math.atan2(CLEARANCE_MM, reach)
         excess = abs(eyaw) - limit
-        if excess <= 0.0:
+        if excess <= 0.0 or reach <= 0.0:  # at the mouth the walls hold nothing
             return 0.0, 0.0
         sign = math.copysign(1.0, eyaw)
         cap = g.friction * 2.0 * self.grip_n * g.torque_radius_mm / g.rot_stiffness_nmm_per_rad
