@@ -50,17 +50,20 @@ def test_a_run_trained_before_task_revisions_warns_at_eval(tmp_path: Path) -> No
 
 
 def test_the_rigid_wall_table_was_trained_on_the_sims_revision(tmp_path: Path) -> None:
-    """key_insertion-rigid1600 was recorded and trained on the current key_insertion revision:
-    its checkpoints say so, and evaluating one raises no revision warning."""
+    """key_insertion-rigid1600 (and its co-trained V+G) was recorded and trained on the current
+    key_insertion revision: its checkpoints say so, and evaluating one raises no revision
+    warning."""
     import warnings
 
     from mitas_data.evaluation.closed_loop import evaluate_sim
     from mitas_data.sim.tasks.key_insertion import KeyInsertion
 
     folder = EVIDENCE / "key_insertion-rigid1600"
-    for variant in ("V", "V+G", "V+G+E"):
-        revs = load_run(folder / variant).trained_revisions
-        assert revs == {"key_insertion": [str(KeyInsertion.revision)]}, variant
+    runs = [folder / v for v in ("V", "V+G", "V+G+E")]
+    runs.append(EVIDENCE / "key_insertion-rigid1600-cotrain" / "V+G-cotrain")
+    for run in runs:
+        revs = load_run(run).trained_revisions
+        assert revs == {"key_insertion": [str(KeyInsertion.revision)]}, run
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         evaluate_sim(folder / "V", episodes=1, out=tmp_path / "sim", max_steps=2, seed=1)
