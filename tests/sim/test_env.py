@@ -329,3 +329,29 @@ def test_keyway_walls_hold_the_blade_and_a_twist_turns_the_key_in_the_fingers() 
             break
     assert r.success and task.depth >= 12.0
     assert task._wall_twist(math.radians(100.0), 0.0) == (0.0, 0.0)  # at the mouth: no hold
+
+
+def test_wiping_ink_fades_with_wear_so_the_stroke_under_way_shows() -> None:
+    # revision 2: after the expert's forward stroke at the 5 N target every bin of the line holds
+    # 5 of the 7 N dose (2/7 of the ink: drawn at half), nothing is wiped yet, and the drawn line
+    # changes colour; after the back stroke most of it is gone
+    env = make_env("wiping", seed=0)
+    env.reset(seed=3)
+    task = env.task
+    assert task.revision == 2
+    full = {c for _, c in task.polygons()}
+    assert np.all(task.ink_left() == 4)  # type: ignore[attr-defined]
+    after_forward: np.ndarray | None = None
+    while True:
+        r = env.step(env.expert_action())
+        if task._expert_phase == "sweep_back" and after_forward is None:  # type: ignore[attr-defined]
+            after_forward = task.ink_left()  # type: ignore[attr-defined]
+            half = {c for _, c in task.polygons()}
+        if r.done:
+            break
+    assert after_forward is not None and r.success
+    assert np.all(after_forward == 2)
+    ink = (30, 60, 160)
+    assert ink in full and ink not in half and len(half - full) == 1  # one faded shade, no ink
+    left = task.ink_left()  # type: ignore[attr-defined]
+    assert np.mean(left == 0) >= 0.9 and left.max() <= 1  # success: >= 90 % wiped

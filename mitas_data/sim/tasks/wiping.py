@@ -13,10 +13,18 @@ sign: past 60 % of its friction limit the grasp micro-slips (event bursts, no vi
 change), past 100 % it slips (the imprint rotates; kinetic friction is lower, so a slip tends
 to run on), past 3 deg the grasp is lost.
 Success: >= 90 % of the line wiped without the eraser slipping in the grasp.
+
+The ink thins as it wears (revision 2): a point of the line is drawn with the ink's share of
+its colour that is left, 1 - dose / 7 N, in steps of a quarter (ink fades in proportion to the
+wear that removes it, as a marker line does under a dry eraser). A forward stroke at the 5 N
+target leaves a half-faded track behind the felt, so the wrist camera shows which stroke is
+under way. Revision 1 drew every point unchanged until it was wiped, so a forward and a back
+stroke at the same place looked alike.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import TYPE_CHECKING
 
@@ -43,6 +51,9 @@ SUCCESS_COVERAGE = 0.9
 BOARD_X_MM = 450.0
 TARGET_FORCE_N = 5.0
 SWEEP_MM = 4.0  # expert's stroke speed per control step (60 mm/s)
+INK_LEVELS = 4  # the ink left is drawn in quarters (full, 3/4, 1/2, 1/4; wiped: not drawn)
+INK_RGB = (30, 60, 160)
+BOARD_RGB = (235, 235, 232)
 STICK_SLIP_MM_S = 53.0  # stick-slip: kicks of sd 2 F min(v / 53 mm/s, 2) mm/s per tick (F in N)
 
 
@@ -72,6 +83,8 @@ class Wiping(Task):
         "tilt; keep the force in band, slip shows in the events first"
     )
     max_steps = 150
+    #: 1: the ink drawn unchanged until wiped (until 2026-12-24); 2: the ink fades as it wears
+    revision = 2
 
     def mesh(self) -> trimesh.Trimesh:
         from mitas_data.sim.meshes import eraser_mesh  # trimesh loads on first use
@@ -208,15 +221,21 @@ class Wiping(Task):
             "in_hand_tilt_deg": f"{math.degrees(self.in_hand0[2]):.3f}",
         }
 
+    def ink_left(self) -> np.ndarray:
+        """The ink left per bin of the line as drawn, in quarters: INK_LEVELS (full), 0 (wiped)."""
+        dose = self.dose
+        left = np.ceil(INK_LEVELS * (1.0 - np.minimum(dose / WIPE_DOSE_N, 1.0)) - 1e-9)
+        return np.where(dose >= WIPE_DOSE_N, 0, np.clip(left, 1, INK_LEVELS)).astype(np.int8)
+
     def polygons(self) -> list[Polygon]:
-        wiped = self.wiped
-        key = wiped.tobytes()
+        ink = self.ink_left()
+        key = ink.tobytes()
         if self._polys_key != key:  # the board changes only where ink wears off
-            self._polys = self._scene(wiped)
+            self._polys = self._scene(ink)
             self._polys_key = key
         return self._polys
 
-    def _scene(self, wiped: np.ndarray) -> list[Polygon]:
+    def _scene(self, ink: np.ndarray) -> list[Polygon]:
         x, y0, z = self.line
         board = np.array(
             [
@@ -231,13 +250,17 @@ class Wiping(Task):
         inner[:, 0] = x + 0.5
         inner[:, 1] += np.array([4, -4, -4, 4])
         inner[:, 2] += np.array([4, 4, -4, -4])
-        polys: list[Polygon] = [(board, (160, 160, 165)), (inner, (235, 235, 232))]
-        edges = np.flatnonzero(np.diff(np.r_[0, (~wiped).astype(np.int8), 0]))
+        polys: list[Polygon] = [(board, (160, 160, 165)), (inner, BOARD_RGB)]
+        edges = np.flatnonzero(np.diff(np.r_[-1, ink, -1]))  # runs of one ink level
         step = LINE_LEN_MM / LINE_BINS
-        for b0, b1 in zip(edges[::2], edges[1::2], strict=True):  # unwiped runs of the line
+        for b0, b1 in itertools.pairwise(edges):
+            if ink[b0] == 0:  # wiped: the board shows
+                continue
             ya, yb = y0 + b0 * step, y0 + b1 * step
             seg = np.array([[x, ya, z - 3], [x, yb, z - 3], [x, yb, z + 3], [x, ya, z + 3]])
-            polys.append((seg, (30, 60, 160)))
+            q = float(ink[b0]) / INK_LEVELS
+            rgb = tuple(round(q * i + (1 - q) * b) for i, b in zip(INK_RGB, BOARD_RGB, strict=True))
+            polys.append((seg, (rgb[0], rgb[1], rgb[2])))
         return polys
 
     # --- privileged expert ---------------------------------------------------------------------
