@@ -192,6 +192,23 @@ def revision_mismatch(trained: dict[str, list[str]] | None, task: str, current: 
     )
 
 
+def warn_if_not_trained_on(
+    planner: Planner, run: str | Path, task: str, revision: int, *, stacklevel: int = 2
+) -> None:
+    """Warn (``UserWarning``, naming ``run``) when ``planner`` was trained on sim episodes of
+    other tasks than ``task``, or of another revision than ``revision`` of it."""
+    seen = planner.trained_tasks
+    if seen and task not in seen:
+        warnings.warn(
+            f"{run}: evaluating on {task!r}, a task this run was never trained on "
+            f"(trained on {', '.join(seen)})",
+            stacklevel=stacklevel,
+        )
+    mismatch = revision_mismatch(planner.trained_revisions, task, revision)
+    if mismatch:
+        warnings.warn(f"{run}: {mismatch}", stacklevel=stacklevel)
+
+
 def evaluate_sim(
     run: str | Path,
     *,
@@ -218,17 +235,8 @@ def evaluate_sim(
     from mitas_data.sim.record import episode_seed, record_sim_episode
 
     planner = load_planner(run, device=device, threads=threads, runtime=runtime)
-    seen = planner.trained_tasks
-    if seen and task not in seen:
-        warnings.warn(
-            f"{run}: evaluating on {task!r}, a task this run was never trained on "
-            f"(trained on {', '.join(seen)})",
-            stacklevel=2,
-        )
     env = make_env(task, seed=seed)
-    mismatch = revision_mismatch(planner.trained_revisions, task, env.task.revision)
-    if mismatch:
-        warnings.warn(f"{run}: {mismatch}", stacklevel=2)
+    warn_if_not_trained_on(planner, run, task, env.task.revision, stacklevel=3)
     targets = episode_targets(out, episodes, overwrite=overwrite)
     rollouts: list[Rollout] = []
     for i, path in enumerate(targets):

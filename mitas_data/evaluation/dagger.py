@@ -14,7 +14,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from mitas_data.evaluation.closed_loop import episode_targets, policy_actor
+from mitas_data.evaluation.closed_loop import (
+    episode_targets,
+    policy_actor,
+    warn_if_not_trained_on,
+)
 from mitas_data.evaluation.planners import load_planner
 
 
@@ -42,6 +46,7 @@ def record_dagger(
     planner = load_planner(run, threads=threads)
     targets = episode_targets(out, episodes, overwrite=overwrite)
     env = make_env(task, seed=seed)
+    warn_if_not_trained_on(planner, run, task, env.task.revision, stacklevel=3)
     results = []
     for i, path in enumerate(targets):
         act = policy_actor(

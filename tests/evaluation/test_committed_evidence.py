@@ -49,6 +49,20 @@ def test_a_run_trained_before_task_revisions_warns_at_eval(tmp_path: Path) -> No
         evaluate_sim(run, episodes=1, out=tmp_path / "sim", max_steps=2, seed=1)
 
 
+def test_dagger_rollouts_warn_as_eval_does(tmp_path: Path) -> None:
+    """`mitas record --policy RUN` (DAgger) checks the run's trained task and revision as
+    `mitas eval --sim` does: an old checkpoint warns, and one trained on key insertion warns
+    when it drives the wiping rig."""
+    from mitas_data.evaluation.dagger import record_dagger
+
+    old = EVIDENCE / "key_insertion-push1600-warm" / "V"
+    with pytest.warns(UserWarning, match="does not record the key_insertion revision"):
+        record_dagger(old, tmp_path / "old", episodes=1, seed=1)
+    new = EVIDENCE / "key_insertion-rigid1600" / "V"
+    with pytest.warns(UserWarning, match="a task this run was never trained on"):
+        record_dagger(new, tmp_path / "wipe", task="wiping", episodes=1, seed=1)
+
+
 def test_the_rigid_wall_table_was_trained_on_the_sims_revision(tmp_path: Path) -> None:
     """key_insertion-rigid1600 (and its co-trained V+G) was recorded and trained on the current
     key_insertion revision: its checkpoints say so, and evaluating one raises no revision
