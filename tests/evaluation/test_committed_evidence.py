@@ -81,3 +81,19 @@ def test_the_rigid_wall_table_was_trained_on_the_sims_revision(tmp_path: Path) -
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         evaluate_sim(folder / "V", episodes=1, out=tmp_path / "sim", max_steps=2, seed=1)
+
+
+def test_fresh_reset_summaries_add_up_and_share_no_reset_with_the_table() -> None:
+    """The 200-reset re-evaluations (key_insertion-rigid1600/fresh950) are of the committed
+    checkpoints, add up, and draw none of the table's resets."""
+    folder = EVIDENCE / "key_insertion-rigid1600"
+    files = sorted((folder / "fresh950").glob("*.json"))
+    assert {f.stem for f in files} >= {"V", "V+G+E"}
+    for f in files:
+        js = json.loads(f.read_text())
+        assert js["run"].endswith(f"key_insertion-rigid1600/{f.stem}")
+        rollouts = js["rollouts"]
+        assert len(rollouts) == js["episodes"] == 200
+        assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
+        table = json.loads((folder / f.stem / "eval_sim.json").read_text())["rollouts"]
+        assert not {r["seed"] for r in rollouts} & {r["seed"] for r in table}
