@@ -84,14 +84,17 @@ def test_the_rigid_wall_table_was_trained_on_the_sims_revision(tmp_path: Path) -
 
 
 def test_fresh_reset_summaries_add_up_and_share_no_reset_with_the_table() -> None:
-    """The 200-reset re-evaluations (key_insertion-rigid1600/fresh950) are of the committed
-    checkpoints, add up, and draw none of the table's resets."""
-    folder = EVIDENCE / "key_insertion-rigid1600"
-    files = sorted((folder / "fresh950").glob("*.json"))
-    assert {f.stem for f in files} >= {"V", "V+G+E"}
+    """The 200-reset re-evaluations (<folder>/fresh950/<variant>.json) are of that folder's
+    committed checkpoints, add up, and draw none of the table's resets."""
+    files = sorted(EVIDENCE.glob("*/fresh950/*.json"))
+    assert {f"{f.parent.parent.name}/{f.stem}" for f in files} >= {
+        "key_insertion-rigid1600/V",
+        "key_insertion-rigid1600/V+G+E",
+    }
     for f in files:
+        folder = f.parent.parent
         js = json.loads(f.read_text())
-        assert js["run"].endswith(f"key_insertion-rigid1600/{f.stem}")
+        assert js["run"].endswith(f"{folder.name}/{f.stem}")
         rollouts = js["rollouts"]
         assert len(rollouts) == js["episodes"] == 200
         assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
