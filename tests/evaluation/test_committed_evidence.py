@@ -64,9 +64,9 @@ def test_dagger_rollouts_warn_as_eval_does(tmp_path: Path) -> None:
 
 
 def test_the_rigid_wall_table_was_trained_on_the_sims_revision(tmp_path: Path) -> None:
-    """key_insertion-rigid1600 (and its co-trained V+G) was recorded and trained on the current
-    key_insertion revision: its checkpoints say so, and evaluating one raises no revision
-    warning."""
+    """key_insertion-rigid1600 (its co-trained V+G and its training seed 1 too) was recorded and
+    trained on the current key_insertion revision: its checkpoints say so, and evaluating one
+    raises no revision warning."""
     import warnings
 
     from mitas_data.evaluation.closed_loop import evaluate_sim
@@ -75,6 +75,7 @@ def test_the_rigid_wall_table_was_trained_on_the_sims_revision(tmp_path: Path) -
     folder = EVIDENCE / "key_insertion-rigid1600"
     runs = [folder / v for v in ("V", "V+G", "V+G+E")]
     runs.append(EVIDENCE / "key_insertion-rigid1600-cotrain" / "V+G-cotrain")
+    runs += [EVIDENCE / "key_insertion-rigid1600-seed1" / v for v in ("V+G", "V+G+E")]
     for run in runs:
         revs = load_run(run).trained_revisions
         assert revs == {"key_insertion": [str(KeyInsertion.revision)]}, run
