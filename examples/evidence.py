@@ -767,7 +767,8 @@ def main(argv: list[str] | None = None) -> int:
             with EpisodeReader(f) as ep:
                 wins, total = wins + bool(ep.success), total + 1
                 extra = ep.info.extra
-                experts.add((extra.get("expert_style", "?"), extra.get("expert_push_mm", "?")))
+                if args.task == "key_insertion":  # the only task whose expert has a style
+                    experts.add((extra.get("expert_style", "?"), extra.get("expert_push_mm", "?")))
     res["expert_success"] = [wins, total]
     res["params"]["experts"] = sorted(experts)  # (style, push mm) of the demos' expert
     save()

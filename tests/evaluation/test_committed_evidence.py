@@ -49,6 +49,17 @@ def test_a_run_trained_before_task_revisions_warns_at_eval(tmp_path: Path) -> No
         evaluate_sim(run, episodes=1, out=tmp_path / "sim", max_steps=2, seed=1)
 
 
+def test_the_faded_ink_wiping_table_was_trained_on_wiping_revision_2() -> None:
+    """wiping-fade800's demos were recorded with the ink that fades as it wears (wiping
+    revision 2), and its checkpoints say so; the folders before it do not record a revision."""
+    from mitas_data.sim.tasks.wiping import Wiping
+
+    assert Wiping.revision == 2
+    for v in ("V+G", "V+G+E"):
+        assert load_run(EVIDENCE / "wiping-fade800" / v).trained_revisions == {"wiping": ["2"]}
+    assert load_run(EVIDENCE / "wiping" / "V+G").trained_revisions is None
+
+
 def test_dagger_rollouts_warn_as_eval_does(tmp_path: Path) -> None:
     """`mitas record --policy RUN` (DAgger) checks the run's trained task and revision as
     `mitas eval --sim` does: an old checkpoint warns, and one trained on key insertion warns
