@@ -69,6 +69,19 @@ def main(argv: list[str] | None = None) -> None:
 
 
 COLOURS = ((200, 90, 40), (40, 140, 60), (40, 60, 200), (150, 60, 150))  # BGR
+BLACK = (0, 0, 0)
+
+
+def _text(
+    img: np.ndarray,
+    text: str,
+    org: tuple[int, int],
+    scale: float,
+    colour: tuple[int, int, int] = BLACK,
+) -> None:
+    import cv2
+
+    cv2.putText(img, text, org, 0, scale, colour, 1, cv2.LINE_AA)
 
 
 def plot_bars(tables: dict[str, dict[str, list[tuple[str, int, int]]]], path: Path) -> None:
@@ -78,27 +91,21 @@ def plot_bars(tables: dict[str, dict[str, list[tuple[str, int, int]]]], path: Pa
     quantities = list(next(iter(tables.values())))
     pw, ph, pad = 460, 300, 46
     img = np.full((ph, pw * len(quantities), 3), 255, np.uint8)
+
+    def y_of(rate: float) -> int:  # pixel row of a success rate in [0, 1]
+        return int(ph - pad - rate * (ph - 2 * pad))
+
     for qi, q in enumerate(quantities):
         x0 = qi * pw
-        y_of = lambda r: int(ph - pad - r * (ph - 2 * pad))  # noqa: E731
-        cv2.rectangle(img, (x0 + pad, pad), (x0 + pw - 10, ph - pad), (0, 0, 0), 1)
+        cv2.rectangle(img, (x0 + pad, pad), (x0 + pw - 10, ph - pad), BLACK, 1)
         for r in (0.0, 0.5, 1.0):
-            cv2.putText(img, f"{r:.1f}", (x0 + 8, y_of(r) + 4), 0, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+            _text(img, f"{r:.1f}", (x0 + 8, y_of(r) + 4), 0.4)
         rows0 = next(iter(tables.values()))[q]
         slot = (pw - 10 - pad) / len(rows0)
         bar = slot * 0.8 / len(tables)
         for b, (bin_label, _, _) in enumerate(rows0):
             xc = x0 + pad + int((b + 0.5) * slot)
-            cv2.putText(
-                img,
-                bin_label.replace("–", "-"),
-                (xc - 18, ph - pad + 16),
-                0,
-                0.38,
-                (0, 0, 0),
-                1,
-                cv2.LINE_AA,
-            )
+            _text(img, bin_label.replace("–", "-"), (xc - 18, ph - pad + 16), 0.38)
             for j, t in enumerate(tables.values()):
                 _, k, n = t[q][b]
                 if n == 0:
@@ -108,20 +115,10 @@ def plot_bars(tables: dict[str, dict[str, list[tuple[str, int, int]]]], path: Pa
                 col = COLOURS[j % len(COLOURS)]
                 cv2.rectangle(img, (xl, y_of(k / n)), (int(xl + bar) - 2, y_of(0)), col, -1)
                 xm = int(xl + bar / 2)
-                cv2.line(img, (xm, y_of(lo)), (xm, y_of(hi)), (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(
-            img,
-            f"success per in-hand {q} bin",
-            (x0 + pad, pad - 24),
-            0,
-            0.5,
-            (0, 0, 0),
-            1,
-            cv2.LINE_AA,
-        )
+                cv2.line(img, (xm, y_of(lo)), (xm, y_of(hi)), BLACK, 1, cv2.LINE_AA)
+        _text(img, f"success per in-hand {q} bin", (x0 + pad, pad - 24), 0.5)
         for j, label in enumerate(tables):
-            col = COLOURS[j % len(COLOURS)]
-            cv2.putText(img, label, (x0 + pad + 90 * j, pad - 8), 0, 0.45, col, 1, cv2.LINE_AA)
+            _text(img, label, (x0 + pad + 90 * j, pad - 8), 0.45, COLOURS[j % len(COLOURS)])
     cv2.imwrite(str(path), img)
 
 

@@ -96,10 +96,11 @@ class Task(ABC):
     #: World direction (unit x, y, z) in which the held object presses into what it touches,
     #: for a late reaction that keeps pressing (``DemoNoise.late_press``); None: not defined.
     press_axis: tuple[float, float, float] | None = None
-    #: The task's physics revision, raised when a change of its physics changes outcomes;
-    #: recorded in every sim episode (``mitas.episode`` key ``task_revision``) and in a run's
-    #: checkpoint, so that ``mitas eval --sim`` warns when a run meets physics it was not
-    #: trained on. Episodes recorded before the key existed are revision 1.
+    #: The task's revision, raised when a change of its physics or of what its sensors see
+    #: changes outcomes; recorded in every sim episode (``mitas.episode`` key
+    #: ``task_revision``) and in a run's checkpoint, so that ``mitas eval --sim`` warns when a
+    #: run meets a task it was not trained on. Episodes recorded before the key existed are
+    #: revision 1.
     revision: int = 1
 
     def __init__(self, *, grip_n: float, dt_s: float, grasp: GraspConfig | None = None) -> None:
