@@ -33,7 +33,7 @@ lag the net was trained with.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 
 import torch
 import torch.distributed as dist
@@ -99,6 +99,8 @@ class MitasEncoder(nn.Module):
         self.momentum = config.centre_momentum
         # the training steps' sum and count of stem token maps since the last update, per sensor
         self._acc: dict[str, tuple[Tensor, int]] = {}
+        self._restart: set[str] = set()  # centres the next update sets to its mean
+        self._held: set[str] = set()  # centres no update moves
         if self.centred:
             for s in self.sensors:
                 rows, cols = TOKEN_GRIDS[s]
@@ -122,12 +124,15 @@ class MitasEncoder(nn.Module):
     @torch.no_grad()
     def update_centres(self, *, rate: float = 1.0) -> None:
         """Fold the stem outputs seen since the last call into the running means at momentum
-        ``rate * centre_momentum`` (the first update takes the mean as it is). Call once per
-        optimiser step on every process."""
+        ``rate * centre_momentum``. The first update of a model takes the mean as it is, and so
+        does the first update after :meth:`restart_centres` for the sensors named there; the
+        sensors of :meth:`hold_centres` keep their centres. Call once per optimiser step on
+        every process."""
         if not self.centred:
             return
         world = dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
-        m = 1.0 if int(self.centre_updates) == 0 else self.momentum * min(max(rate, 0.0), 1.0)
+        first = int(self.centre_updates) == 0
+        m = self.momentum * min(max(rate, 0.0), 1.0)
         for s in self.sensors:
             centre: Tensor = getattr(self, f"centre_{s}")
             total, n = self._acc.get(s, (torch.zeros_like(centre), 0))
@@ -135,10 +140,24 @@ class MitasEncoder(nn.Module):
             if world:  # every process calls this once per step, with or without samples
                 dist.all_reduce(total)
                 dist.all_reduce(count)
-            if float(count) > 0:
-                centre.lerp_(total / count, m)
+            if float(count) > 0 and s not in self._held:
+                centre.lerp_(total / count, 1.0 if first or s in self._restart else m)
+                self._restart.discard(s)
         self._acc.clear()
         self.centre_updates += 1
+
+    def restart_centres(self, sensors: Iterable[str]) -> None:
+        """Have the next :meth:`update_centres` set the centres of ``sensors`` to that step's
+        mean stem output, as a model's first update does; the other centres keep their pace.
+        For a warm start (``mitas_data.training.warm``): the copied stems keep the running mean
+        they were trained with, and a fresh stem's centre starts from its own outputs."""
+        self._restart |= set(sensors) & set(self.sensors)
+
+    def hold_centres(self, sensors: Iterable[str]) -> None:
+        """Keep the centres of ``sensors`` as they are in every later update (the stems of a
+        frozen warm start: their weights do not move, so neither does the offset they were
+        trained with)."""
+        self._held |= set(sensors) & set(self.sensors)
 
     def token_modalities(self, sensors: tuple[str, ...]) -> tuple[str, ...]:
         """Modality of every output token: sensor names and ``extra``."""

@@ -6,23 +6,28 @@ are copied; Evetac's stem, embedding and readout keep their fresh initialisation
 move: the optimiser state, the learning-rate schedule and the step count start afresh, and the
 new run computes its own normalisation statistics (the same as the source's when both train on
 the same episodes with the same seed and validation share).
+
+Stem centres (``ModelConfig.centre_stems``) are copied with the stems and move on at the
+running-mean pace; only a fresh stem's centre is set to its first batch's mean
+(``MitasEncoder.restart_centres``). Until 2026-12-24 the count of centre updates was not copied,
+so the first step set *every* centre to its batch's mean, the copied ones too, and took away the
+offset the copied stems had been trained with (``mitas_data/model/encoder.py``): measured on
+the V+G+E warm starts from ``docs/evidence/key_insertion-rigid1600-seed1/V+G``, the training
+loss went from 0.348 at step 1 to 1.02 and 1.46 at steps 2 and 3, at a learning rate of 1e-6.
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from torch import nn
 
 from mitas_data.errors import CheckpointError
+from mitas_data.model.encoder import MitasEncoder
 from mitas_data.training.checkpoint import Checkpoint, load_checkpoint
-
-#: Not copied: the count of stem-centre updates. Left at 0, the first update sets every centre
-#: to its first batch's mean (a copied count would start a new stem's centre at zero and move it
-#: at the slow running-mean rate).
-NOT_COPIED = frozenset({"encoder.centre_updates"})
 
 
 def load_source(source: Path, *, model_kind: str) -> Checkpoint:
@@ -45,26 +50,40 @@ def warm_start(model: nn.Module, src: Checkpoint) -> dict[str, Any]:
     source) and ``mismatched`` (same name, another shape). Raises ``CheckpointError`` when the
     two share no tensor."""
     own = model.state_dict()
-    shared = [k for k in src.model if k in own and k not in NOT_COPIED]
+    shared = [k for k in src.model if k in own]
     copied = sorted(k for k in shared if src.model[k].shape == own[k].shape)
     if not copied:
         raise CheckpointError("no weights of this model's names and shapes", path=src.path)
     model.load_state_dict({k: src.model[k] for k in copied}, strict=False)
+    fresh = sorted(set(own) - set(copied))
+    encoder = getattr(model, "encoder", None)
+    if isinstance(encoder, MitasEncoder):
+        encoder.restart_centres(_centred(encoder, fresh))
     digest = hashlib.sha256((src.path / "model.safetensors").read_bytes()).hexdigest()
     return {
         "path": str(src.path),
         "step": src.step,
         "weights": digest,
         "copied": copied,
-        "fresh": sorted(set(own) - set(src.model) - NOT_COPIED),
+        "fresh": sorted(set(own) - set(src.model)),
         "mismatched": sorted(set(shared) - set(copied)),
     }
 
 
+def _centred(encoder: MitasEncoder, names: Iterable[str]) -> list[str]:
+    """The sensors of ``encoder`` whose stem-centre buffer is among the state ``names``."""
+    chosen = set(names)
+    return [s for s in encoder.sensors if f"encoder.centre_{s}" in chosen]
+
+
 def freeze(model: nn.Module, names: list[str]) -> int:
     """Stop training the parameters of ``model`` named in ``names`` (a :func:`warm_start`'s
-    ``copied``; buffers among them are ignored); returns how many parameters were frozen."""
+    ``copied``) and hold the stem centres among them; returns how many parameters were
+    frozen."""
     chosen = set(names)
+    encoder = getattr(model, "encoder", None)
+    if isinstance(encoder, MitasEncoder):
+        encoder.hold_centres(_centred(encoder, chosen))
     frozen = 0
     for name, p in model.named_parameters():
         if name in chosen:

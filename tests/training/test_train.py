@@ -503,7 +503,7 @@ def test_warm_start_copies_the_weights_that_fit_and_records_them(
     before = {k: v.clone() for k, v in fresh.state_dict().items()}
     info = warm_start(fresh, load_source(tmp_path / "vg", model_kind="mitas"))
     after = fresh.state_dict()
-    assert set(info["copied"]) == set(vg.model) - {"encoder.centre_updates"}
+    assert set(info["copied"]) == set(vg.model)
     assert all(torch.equal(after[k], vg.model[k]) for k in info["copied"])
     assert info["fresh"] and all("evetac" in k for k in info["fresh"])
     assert all(torch.equal(after[k], before[k]) for k in info["fresh"])
@@ -515,6 +515,45 @@ def test_warm_start_copies_the_weights_that_fit_and_records_them(
     meta = load_checkpoint(tmp_path / "warm").meta
     assert meta["init_from"]["step"] == CFG.steps and len(meta["init_from"]["weights"]) == 64
     assert meta["train_config"]["init_from"] == str(tmp_path / "vg")
+
+
+def test_a_warm_start_keeps_the_copied_stem_centres_and_starts_the_fresh_one(
+    tmp_path: Path, data: Path
+) -> None:
+    """The first update after a warm start moves the copied centres (wrist, GelSight) at the
+    running-mean pace, as the source's training would have, and sets the fresh stem's centre
+    (Evetac) to its batch mean; a frozen warm start holds the copied centres. (Resetting the
+    copied centres took away the offset the copied stems were trained with.)"""
+    from mitas_data.model import build_model
+    from mitas_data.training.warm import freeze, load_source, warm_start
+    from tests.model.conftest import make_batch
+
+    vg_cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "sensors": "V+G"})
+    train([data], tmp_path / "vg", vg_cfg)
+    cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "init_from": str(tmp_path / "vg")})
+    batch = make_batch(4, seed=2)
+    for frozen in (False, True):
+        policy = build_model(cfg.model_config())
+        info = warm_start(policy, load_source(tmp_path / "vg", model_kind="mitas"))
+        if frozen:
+            freeze(policy, info["copied"])
+        enc = policy.encoder
+        before = {s: getattr(enc, f"centre_{s}").clone() for s in enc.sensors}
+        policy.train()
+        policy.loss(batch, generator=torch.Generator().manual_seed(0))
+        policy.update_statistics()
+        m = policy.config.centre_momentum
+        with torch.no_grad():
+            for s in enc.sensors:
+                seen = enc.stems[s](batch[s]).mean(0, keepdim=True)
+                old = before[s]
+                if s == "evetac":
+                    want = seen
+                else:
+                    want = old if frozen else (1 - m) * old + m * seen
+                    assert (seen - old).abs().max() > 1e-3  # the two rules differ here
+                got = getattr(enc, f"centre_{s}")
+                torch.testing.assert_close(got, want, atol=1e-5, rtol=0, msg=f"{s} {frozen}")
 
 
 def test_warm_start_from_nothing_or_another_architecture_is_refused_before_writing(
