@@ -2,10 +2,18 @@
 
 The typical use is a larger sensor set started from a smaller one, e.g. V+G+E from a trained
 V+G: the wrist and GelSight stems, their embeddings, the DiT head and the mean prior's readouts
-are copied; Evetac's stem, embedding and readout keep their fresh initialisation. Only weights
+are copied; Evetac's stem and embedding keep their fresh initialisation. Only weights
 move: the optimiser state, the learning-rate schedule and the step count start afresh, and the
 new run computes its own normalisation statistics (the same as the source's when both train on
 the same episodes with the same seed and validation share).
+
+A fresh branch starts silent: its mean-prior readout (``prior.readouts.<sensor>``,
+``mitas_data/model/prior.py``) is zeroed, so the warm-started model computes the chunk the source
+computed, and the readout learns from there (its gradient does not depend on its own weights).
+Measured on ``docs/evidence/key_insertion-rigid1600-seed1/V+G`` and 30 held-out episodes (5
+batches of 32 windows, the same flow noise): V+G loss 0.3794, V+G+E warm-started with the
+readout as initialised 0.5428, zeroed 0.3795. Evetac's tokens in the head's cross-attention
+change it by less than that 1e-4: the jump was the readout's random chunk.
 
 Stem centres (``ModelConfig.centre_stems``) are copied with the stems and move on at the
 running-mean pace; only a fresh stem's centre is set to its first batch's mean
@@ -23,11 +31,15 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import torch
 from torch import nn
 
 from mitas_data.errors import CheckpointError
 from mitas_data.model.encoder import MitasEncoder
 from mitas_data.training.checkpoint import Checkpoint, load_checkpoint
+
+#: fresh parameters under this prefix start at zero in a warm start: the mean prior's readouts
+SILENT_PREFIX = "prior.readouts."
 
 
 def load_source(source: Path, *, model_kind: str) -> Checkpoint:
@@ -47,8 +59,9 @@ def warm_start(model: nn.Module, src: Checkpoint) -> dict[str, Any]:
     """Copy into ``model`` every tensor of ``src`` (:func:`load_source`) whose name and shape it
     shares, and return what was done: the source's ``path``, ``step`` and ``weights`` (sha256 of
     its ``model.safetensors``), and the names ``copied``, ``fresh`` (this model's, not in the
-    source) and ``mismatched`` (same name, another shape). Raises ``CheckpointError`` when the
-    two share no tensor."""
+    source) and ``mismatched`` (same name, another shape). Fresh mean-prior readouts are
+    zeroed and fresh stem centres restarted (above). Raises ``CheckpointError`` when the two
+    share no tensor."""
     own = model.state_dict()
     shared = [k for k in src.model if k in own]
     copied = sorted(k for k in shared if src.model[k].shape == own[k].shape)
@@ -59,6 +72,10 @@ def warm_start(model: nn.Module, src: Checkpoint) -> dict[str, Any]:
     encoder = getattr(model, "encoder", None)
     if isinstance(encoder, MitasEncoder):
         encoder.restart_centres(_centred(encoder, fresh))
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name in fresh and name.startswith(SILENT_PREFIX):
+                p.zero_()
     digest = hashlib.sha256((src.path / "model.safetensors").read_bytes()).hexdigest()
     return {
         "path": str(src.path),

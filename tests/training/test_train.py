@@ -495,9 +495,12 @@ def test_warm_start_copies_the_weights_that_fit_and_records_them(
     from mitas_data.model import build_model
     from mitas_data.training.warm import load_source, warm_start
 
-    vg_cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "sensors": "V+G"})
+    prior = {"model_options": {"mean_prior": True}}
+    vg_cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "sensors": "V+G", **prior})
     vg = load_checkpoint(train([data], tmp_path / "vg", vg_cfg).checkpoint)
-    cfg = TrainConfig(**{**CFG.to_dict(), "betas": CFG.betas, "init_from": str(tmp_path / "vg")})
+    cfg = TrainConfig(
+        **{**CFG.to_dict(), "betas": CFG.betas, "init_from": str(tmp_path / "vg"), **prior}
+    )
     torch.manual_seed(0)
     fresh = build_model(cfg.model_config())
     before = {k: v.clone() for k, v in fresh.state_dict().items()}
@@ -506,7 +509,10 @@ def test_warm_start_copies_the_weights_that_fit_and_records_them(
     assert set(info["copied"]) == set(vg.model)
     assert all(torch.equal(after[k], vg.model[k]) for k in info["copied"])
     assert info["fresh"] and all("evetac" in k for k in info["fresh"])
-    assert all(torch.equal(after[k], before[k]) for k in info["fresh"])
+    # the fresh branch starts silent: its mean-prior readout at zero, the rest as initialised
+    silent = [k for k in info["fresh"] if k.startswith("prior.readouts.")]
+    assert silent and all(not after[k].any() and before[k].any() for k in silent)
+    assert all(torch.equal(after[k], before[k]) for k in set(info["fresh"]) - set(silent))
     assert not info["mismatched"]
 
     with pytest.raises(StopError):
