@@ -318,7 +318,8 @@ def write_readme(res: dict[str, Any], path: Path) -> None:
             f"**Warm start** (`--warm-from {w['from']}`): {', '.join(w['variants'])} "
             f"{'begins' if len(w['variants']) == 1 else 'begin'} from the trained "
             f"{w['from']} run's weights (`mitas train --init-from`: every tensor of the same "
-            "name and shape is copied; Evetac's stem, embedding and readout start fresh"
+            "name and shape is copied, the stem centres with their count; Evetac's stem and "
+            "embedding start fresh and its mean-prior readout at zero (mitas_data/training/warm.py)"
             + (
                 "; the copied weights stay frozen, only the fresh ones train"
                 if w.get("frozen")

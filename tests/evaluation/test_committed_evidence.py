@@ -87,12 +87,36 @@ def test_the_rigid_wall_table_was_trained_on_the_sims_revision(tmp_path: Path) -
     runs = [folder / v for v in ("V", "V+G", "V+G+E")]
     runs.append(EVIDENCE / "key_insertion-rigid1600-cotrain" / "V+G-cotrain")
     runs += [EVIDENCE / "key_insertion-rigid1600-seed1" / v for v in ("V+G", "V+G+E")]
+    runs += [EVIDENCE / f / "V+G+E" for f in WARM_FIXED]
     for run in runs:
         revs = load_run(run).trained_revisions
         assert revs == {"key_insertion": [str(KeyInsertion.revision)]}, run
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         evaluate_sim(folder / "V", episodes=1, out=tmp_path / "sim", max_steps=2, seed=1)
+
+
+#: the V+G+E warm starts made since the stem-centre count is copied with the centres
+WARM_FIXED = (
+    "key_insertion-rigid1600-seed1-warmfix",
+    "key_insertion-rigid1600-seed1-gentle",
+    "key_insertion-rigid1600-gentle",
+)
+
+
+def test_the_warm_starts_since_the_fix_copied_the_centre_count() -> None:
+    """The V+G+E of these folders were warm-started with the stem-centre count copied (so the
+    copied centres were not reset to a batch mean at their first step); the earlier warm starts
+    (rigid1600, rigid1600-seed1) were not."""
+    from mitas_data.training.checkpoint import load_checkpoint
+
+    def copied(folder: str) -> list[str]:
+        meta = load_checkpoint(EVIDENCE / folder / "V+G+E", weights_only=True).meta
+        return list(meta["init_from"]["copied"])
+
+    for folder in WARM_FIXED:
+        assert "encoder.centre_updates" in copied(folder), folder
+    assert "encoder.centre_updates" not in copied("key_insertion-rigid1600-seed1")
 
 
 def test_fresh_reset_summaries_add_up_and_share_no_reset_with_the_table() -> None:
