@@ -68,13 +68,13 @@ def warm_start(model: nn.Module, src: Checkpoint) -> dict[str, Any]:
     if not copied:
         raise CheckpointError("no weights of this model's names and shapes", path=src.path)
     model.load_state_dict({k: src.model[k] for k in copied}, strict=False)
-    fresh = sorted(set(own) - set(copied))
+    uncopied = set(own) - set(copied)  # fresh and mismatched: as initialised
     encoder = getattr(model, "encoder", None)
     if isinstance(encoder, MitasEncoder):
-        encoder.restart_centres(_centred(encoder, fresh))
+        encoder.restart_centres(_centred(encoder, uncopied))
     with torch.no_grad():
         for name, p in model.named_parameters():
-            if name in fresh and name.startswith(SILENT_PREFIX):
+            if name in uncopied and name.startswith(SILENT_PREFIX):
                 p.zero_()
     digest = hashlib.sha256((src.path / "model.safetensors").read_bytes()).hexdigest()
     return {

@@ -14,6 +14,13 @@ from mitas_data.sensors import parse_sensors
 EVIDENCE = Path(__file__).resolve().parents[2] / "docs" / "evidence"
 RUNS = sorted(p.parent for p in EVIDENCE.glob("*/*/config.json"))
 
+#: the V+G+E warm starts made since the stem-centre count is copied with the centres
+WARM_FIXED = (
+    "key_insertion-rigid1600-seed1-warmfix",
+    "key_insertion-rigid1600-seed1-gentle",
+    "key_insertion-rigid1600-gentle",
+)
+
 
 def test_there_are_committed_runs() -> None:
     assert any(r.parent.name == "key_insertion-prior" for r in RUNS), RUNS
@@ -94,14 +101,6 @@ def test_the_rigid_wall_table_was_trained_on_the_sims_revision(tmp_path: Path) -
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         evaluate_sim(folder / "V", episodes=1, out=tmp_path / "sim", max_steps=2, seed=1)
-
-
-#: the V+G+E warm starts made since the stem-centre count is copied with the centres
-WARM_FIXED = (
-    "key_insertion-rigid1600-seed1-warmfix",
-    "key_insertion-rigid1600-seed1-gentle",
-    "key_insertion-rigid1600-gentle",
-)
 
 
 def test_the_warm_starts_since_the_fix_copied_the_centre_count() -> None:
