@@ -58,6 +58,15 @@ def evaluate(
             show_default=False,
         ),
     ] = None,
+    noise_scale: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="Multiply the flow's start noise x0 of every plan by this (--sim, --rig): 1 "
+            "samples as trained; 0 integrates from x0 = 0, so the policy repeats itself where "
+            "its observation does (no retries at random).",
+        ),
+    ] = 1.0,
     overwrite: Annotated[bool, typer.Option(help="Replace existing rollout files.")] = False,
 ) -> None:
     """Evaluate a trained policy: action MSE per dimension (--data), success rate (--sim), or
@@ -72,11 +81,24 @@ def evaluate(
             "offline metrics (--data) need the run folder; an exported policy runs --sim and --rig",
             path=run,
         )
+    if data and noise_scale != 1.0:
+        raise UsageError("--noise-scale applies to closed-loop rollouts (--sim, --rig)")
     if rig is not None:
         if sim or data:
             raise UsageError("give exactly one of --data PATH..., --sim and --rig FILE.toml")
         _eval_rig(
-            run, rig, episodes, out, duration, n_act, flow_steps, seed, threads, runtime, overwrite
+            run,
+            rig,
+            episodes,
+            out,
+            duration,
+            n_act,
+            flow_steps,
+            seed,
+            threads,
+            runtime,
+            overwrite,
+            noise_scale,
         )
         return
     if sim == bool(data):
@@ -136,12 +158,14 @@ def evaluate(
             overwrite=overwrite,
             threads=threads,
             runtime=runtime,
+            noise_scale=noise_scale,
             progress=lambda done, total, r: bar.update(job, completed=done),
         )
     lo, hi = res.ci95
+    scaled = "" if noise_scale == 1.0 else f" (start noise x{noise_scale:g})"
     console.print(
         f"success {res.successes}/{res.episodes} = {res.success_rate:.0%} "
-        f"(95 % interval {lo:.0%}–{hi:.0%}) on {task}",
+        f"(95 % interval {lo:.0%}–{hi:.0%}) on {task}{scaled}",
         highlight=False,
     )
     console.print(f"rollouts and eval_sim.json: {target_dir}", highlight=False)
@@ -159,6 +183,7 @@ def _eval_rig(
     threads: int | None,
     runtime: str | None,
     overwrite: bool,
+    noise_scale: float,
 ) -> None:
     import contextlib
     import sys
@@ -186,6 +211,7 @@ def _eval_rig(
             threads=threads or 1,
             runtime=runtime,
             overwrite=overwrite,
+            noise_scale=noise_scale,
             on_episode=render_episode,
             status=lambda msg: console.print(f"[dim]{msg}[/]", highlight=False),
         )

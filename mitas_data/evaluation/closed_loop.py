@@ -22,7 +22,7 @@ import numpy as np
 
 from mitas_data.data.live import ObservationBuffer
 from mitas_data.errors import ConfigError, OutputExistsError
-from mitas_data.evaluation.planners import Planner, load_planner
+from mitas_data.evaluation.planners import Planner, check_noise_scale, load_planner
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,6 +47,7 @@ class SimEvaluation:
     successes: int
     ci95: tuple[float, float]
     rollouts: list[Rollout]
+    noise_scale: float = 1.0  # the flow's start noise x0 times this (1: sampled as trained)
 
     @property
     def success_rate(self) -> float:
@@ -60,6 +61,7 @@ class SimEvaluation:
             "successes": self.successes,
             "success_rate": self.success_rate,
             "ci95": list(self.ci95),
+            "noise_scale": self.noise_scale,
             "rollouts": [
                 {
                     "path": str(r.path),
@@ -106,12 +108,15 @@ class PolicyActor:
         n_act: int,
         flow_steps: int,
         seed: int,
+        noise_scale: float = 1.0,
     ) -> None:
+        check_noise_scale(noise_scale)
         self.planner = planner
         if not 1 <= n_act <= self.planner.horizon:
             raise ConfigError(f"must be in 1..{planner.horizon}, got {n_act}", field="n_act")
         self.buffer = ObservationBuffer(planner.window, planner.sensors, event_hw=event_hw)
         self.n_act, self.flow_steps, self.seed = n_act, flow_steps, seed
+        self.noise_scale = noise_scale  # the flow's start noise x0 times this (1: as trained)
         self._plan: list[np.ndarray] = []
         self._plans = 0
 
@@ -128,6 +133,7 @@ class PolicyActor:
                 seed=self.seed,
                 index=self._plans,
                 flow_steps=self.flow_steps,
+                noise_scale=self.noise_scale,
             )
             self._plans += 1
             self._plan = list(acts[: self.n_act])
@@ -150,7 +156,13 @@ def episode_targets(out: str | Path, episodes: int, *, overwrite: bool) -> list[
 
 
 def policy_actor(
-    planner: Planner, env: Any, *, n_act: int, flow_steps: int, seed: int
+    planner: Planner,
+    env: Any,
+    *,
+    n_act: int,
+    flow_steps: int,
+    seed: int,
+    noise_scale: float = 1.0,
 ) -> Callable[[Any], np.ndarray]:
     """One rollout's actor for ``record_sim_episode``: feeds every step's samples to a
     :class:`PolicyActor` and returns its action clipped to the sim's hard per-step limits."""
@@ -162,6 +174,7 @@ def policy_actor(
         n_act=n_act,
         flow_steps=flow_steps,
         seed=seed,
+        noise_scale=noise_scale,
     )
 
     def act(result: Any) -> np.ndarray:
@@ -223,6 +236,7 @@ def evaluate_sim(
     max_steps: int | None = None,
     threads: int | None = None,
     runtime: str | None = None,
+    noise_scale: float = 1.0,
     progress: Callable[[int, int, Rollout], None] | None = None,
 ) -> SimEvaluation:
     """Run ``episodes`` closed-loop rollouts of ``run`` on ``task``; episodes and a JSON summary
@@ -230,8 +244,11 @@ def evaluate_sim(
     time limit (a cut rollout that has not succeeded counts as a failure). ``run`` may be a run
     folder or an exported ``.onnx`` policy (``threads``: the runtime's CPU threads, see
     :func:`~mitas_data.evaluation.planners.load_planner`; ``runtime``: the exported policy's
-    runtime, as there)."""
+    runtime, as there). ``noise_scale`` multiplies the flow's start noise of every plan (1: as
+    trained; 0: the flow from x0 = 0, so a policy repeats itself where its observation does)."""
     from mitas_data.sim import make_env
+
+    check_noise_scale(noise_scale)
     from mitas_data.sim.record import episode_seed, record_sim_episode
 
     planner = load_planner(run, device=device, threads=threads, runtime=runtime)
@@ -241,7 +258,12 @@ def evaluate_sim(
     rollouts: list[Rollout] = []
     for i, path in enumerate(targets):
         act = policy_actor(
-            planner, env, n_act=n_act, flow_steps=flow_steps, seed=episode_seed(seed, i)
+            planner,
+            env,
+            n_act=n_act,
+            flow_steps=flow_steps,
+            seed=episode_seed(seed, i),
+            noise_scale=noise_scale,
         )
         rec = record_sim_episode(
             path,
@@ -260,7 +282,7 @@ def evaluate_sim(
             progress(i + 1, episodes, rollouts[-1])
     wins = sum(r.success for r in rollouts)
     result = SimEvaluation(
-        Path(run), task, episodes, wins, wilson_interval(wins, episodes), rollouts
+        Path(run), task, episodes, wins, wilson_interval(wins, episodes), rollouts, noise_scale
     )
     (Path(out) / "eval_sim.json").write_text(json.dumps(result.to_json(), indent=2))
     return result

@@ -26,6 +26,7 @@ Runtimes (:data:`RUNTIMES`), all reading the same file:
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -190,6 +191,12 @@ def _split(path: Path, cut: list[str], folder: Path) -> tuple[Path, Path]:
     return stems, rest
 
 
+def check_noise_scale(scale: float) -> None:
+    """Refuse a start-noise scale that is negative or not finite (a ConfigError)."""
+    if not math.isfinite(scale) or scale < 0:
+        raise ConfigError(f"must be a finite number >= 0, got {scale}", field="noise_scale")
+
+
 class OnnxPolicy:
     """An exported plan: sensors, K, horizon, window parameters and action statistics from the
     file's metadata; ``chunk`` (normalised) and ``plan`` (physical) run it in ``runtime`` (one of
@@ -298,9 +305,12 @@ class OnnxPolicy:
         seed: int = 0,
         index: int = 0,
         flow_steps: int | None = None,
+        noise_scale: float = 1.0,
     ) -> NDArray[np.float64]:
         """Physical actions (H, d_a) [m, m, m, rad] for one observation; the start noise is
-        drawn from (seed, index). ``flow_steps`` must be the K the file was exported with."""
+        drawn from (seed, index) and multiplied by ``noise_scale`` (0: x0 = 0). ``flow_steps``
+        must be the K the file was exported with."""
+        check_noise_scale(noise_scale)
         if flow_steps is not None and flow_steps != self.flow_steps:
             raise ConfigError(
                 f"{self.path.name} was exported with K = {self.flow_steps} Euler steps, "
@@ -308,5 +318,5 @@ class OnnxPolicy:
                 field="flow_steps",
                 hint="export again with --flow-steps",
             )
-        _, actions = self.run(obs, self.noise(seed, index))
+        _, actions = self.run(obs, self.noise(seed, index) * np.float32(noise_scale))
         return actions[0].astype(np.float64)

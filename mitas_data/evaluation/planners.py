@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from mitas_data.data.windows import WindowConfig
 from mitas_data.errors import UsageError
+from mitas_data.evaluation.onnx_policy import check_noise_scale
 
 if TYPE_CHECKING:
     from mitas_data.evaluation.runs import LoadedRun
@@ -35,10 +36,17 @@ class Planner(Protocol):
     trained_revisions: dict[str, list[str]] | None
 
     def plan(
-        self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int
+        self,
+        obs: dict[str, Any],
+        *,
+        seed: int,
+        index: int,
+        flow_steps: int,
+        noise_scale: float = 1.0,
     ) -> NDArray[np.float64]:
         """Actions (H, 4) [m, m, m, rad] for ``obs`` (sensor -> one observation array); the
-        flow's start noise is a pure function of (seed, index)."""
+        flow's start noise is a pure function of (seed, index), times ``noise_scale`` (1: sample
+        as trained, x0 ~ N(0, I); 0: the flow from x0 = 0, the same chunk for every seed)."""
         ...
 
 
@@ -55,17 +63,26 @@ class TorchPlanner:
         self.device = next(loaded.policy.parameters()).device
 
     def plan(
-        self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int
+        self,
+        obs: dict[str, Any],
+        *,
+        seed: int,
+        index: int,
+        flow_steps: int,
+        noise_scale: float = 1.0,
     ) -> NDArray[np.float64]:
         import torch
 
         from mitas_data.functional import minmax_unnormalize
         from mitas_data.training.sampling import step_generator
 
+        check_noise_scale(noise_scale)
+        policy = self.loaded.policy
         batch = {k: torch.from_numpy(v)[None].to(self.device) for k, v in obs.items()}
-        chunk = self.loaded.policy.sample(
-            batch, steps=flow_steps, generator=step_generator(seed, index, 3)
-        )
+        g = step_generator(seed, index, 3)
+        shape = (1, policy.config.horizon, policy.config.action_dim)
+        x0 = torch.randn(shape, generator=g, device=g.device).to(self.device) * noise_scale
+        chunk = policy.sample(batch, steps=flow_steps, noise=x0)
         stats = self.loaded.stats.action
         acts = minmax_unnormalize(chunk[0].cpu().numpy(), stats.min, stats.max)
         return acts.astype(np.float64)

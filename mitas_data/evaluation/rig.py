@@ -128,6 +128,7 @@ def evaluate_rig(
     threads: int | None = 1,
     runtime: str | None = None,
     overwrite: bool = False,
+    noise_scale: float = 1.0,
     on_episode: Callable[[RigEpisode], None] | None = None,
     status: Callable[[str], None] | None = None,
 ) -> RigEvaluation:
@@ -136,7 +137,8 @@ def evaluate_rig(
     simulated robot, from its task. ``threads``: the policy runtime's CPU threads (default 1:
     intra-op threads spinning beside the recorder's threads slow a CPU plan down by 10-100×;
     None keeps the runtime's setting; ``runtime``: an exported policy's runtime, see
-    :func:`~mitas_data.evaluation.planners.load_planner`)."""
+    :func:`~mitas_data.evaluation.planners.load_planner`; ``noise_scale``: the flow's start
+    noise times this, as in :func:`~mitas_data.evaluation.closed_loop.evaluate_sim`)."""
     from mitas_data.evaluation.closed_loop import PolicyActor
     from mitas_data.evaluation.planners import load_planner
     from mitas_data.sim.record import episode_seed
@@ -157,7 +159,12 @@ def evaluate_rig(
     results: list[RigEpisode] = []
     for i in range(episodes):
         actor = PolicyActor(
-            planner, event_hw=hw, n_act=n_act, flow_steps=flow_steps, seed=episode_seed(seed, i)
+            planner,
+            event_hw=hw,
+            n_act=n_act,
+            flow_steps=flow_steps,
+            seed=episode_seed(seed, i),
+            noise_scale=noise_scale,
         )
         teleop = PolicyTeleop(actor, run=Path(run))
         results += record_rig(
