@@ -82,6 +82,7 @@ class RigEvaluation:
     run: Path
     rig: str
     episodes: list[RigEpisode] = field(default_factory=list)
+    noise_scale: float = 1.0  # the flow's start noise x0 times this (1: sampled as trained)
 
     @property
     def successes(self) -> int:
@@ -98,6 +99,7 @@ class RigEvaluation:
             "episodes": len(self.episodes),
             "successes": self.successes,
             "outcomes_known": self.known,
+            "noise_scale": self.noise_scale,
             "rollouts": [
                 {
                     "path": str(e.path),
@@ -140,9 +142,10 @@ def evaluate_rig(
     :func:`~mitas_data.evaluation.planners.load_planner`; ``noise_scale``: the flow's start
     noise times this, as in :func:`~mitas_data.evaluation.closed_loop.evaluate_sim`)."""
     from mitas_data.evaluation.closed_loop import PolicyActor
-    from mitas_data.evaluation.planners import load_planner
+    from mitas_data.evaluation.planners import check_noise_scale, load_planner
     from mitas_data.sim.record import episode_seed
 
+    check_noise_scale(noise_scale)  # before the policy loads and anything is recorded
     planner = load_planner(Path(run), device=device, threads=threads, runtime=runtime)
     ev = next((s for s in config.sources if s.name == "evetac"), None)
     hw = (0, 0)
@@ -180,7 +183,7 @@ def evaluate_rig(
             on_episode=on_episode,
             status=status,
         )
-    result = RigEvaluation(Path(run), config.name, results)
+    result = RigEvaluation(Path(run), config.name, results, noise_scale)
     Path(out).mkdir(parents=True, exist_ok=True)
     (Path(out) / "eval_rig.json").write_text(json.dumps(result.to_json(), indent=2))
     return result

@@ -31,6 +31,7 @@ def test_policy_runs_closed_loop_on_the_dry_run_rig(
     assert main([*args, "--out", str(out), "--flow-steps", "4"]) == 0
     summary = json.loads((out / "eval_rig.json").read_text())
     assert summary["episodes"] == 1 and summary["rig"] == "dry-run"
+    assert summary["noise_scale"] == 1.0
     path = out / "episode_000000.mcap"
     assert summary["rollouts"][0]["path"] == str(path)
     assert validate_episode(path) == []
@@ -57,7 +58,8 @@ def test_exported_policy_runs_closed_loop_on_the_dry_run_rig(
     export_onnx(tmp_path / "tiny", policy, flow_steps=4)
     out = tmp_path / "eval"
     args = ["eval", str(policy), "--rig", str(DRY_RUN), "--episodes", "1", "--duration", "2"]
-    assert main([*args, "--out", str(out), "--flow-steps", "4"]) == 0
+    assert main([*args, "--out", str(out), "--flow-steps", "4", "--noise-scale", "0"]) == 0
+    assert json.loads((out / "eval_rig.json").read_text())["noise_scale"] == 0.0
     path = out / "episode_000000.mcap"
     assert validate_episode(path) == []
     with EpisodeReader(path) as ep:
