@@ -19,6 +19,7 @@ WARM_FIXED = (
     "key_insertion-rigid1600-seed1-warmfix",
     "key_insertion-rigid1600-seed1-gentle",
     "key_insertion-rigid1600-gentle",
+    "key_insertion-rigid1600-seed2-gentle",
 )
 
 
@@ -135,3 +136,21 @@ def test_fresh_reset_summaries_add_up_and_share_no_reset_with_the_table() -> Non
         assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
         table = json.loads((folder / f.stem / "eval_sim.json").read_text())["rollouts"]
         assert not {r["seed"] for r in rollouts} & {r["seed"] for r in table}
+
+
+def test_noise_scale_summaries_are_of_committed_runs_on_the_fresh_resets() -> None:
+    """The start-noise sweep (key_insertion-noise-scale/<folder>__<variant>__x<S>.json) reruns
+    committed checkpoints on the very resets of their scale-1 summary (fresh950), at the scale
+    its name gives and its file records."""
+    files = sorted((EVIDENCE / "key_insertion-noise-scale").glob("*__*__x*.json"))
+    assert len(files) >= 4
+    for f in files:
+        folder, variant, scale = f.stem.split("__")
+        js = json.loads(f.read_text())
+        assert js["run"].endswith(f"{folder}/{variant}"), f.name
+        assert js["noise_scale"] == float(scale[1:]), f.name
+        rollouts = js["rollouts"]
+        assert len(rollouts) == js["episodes"] == 200
+        assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
+        at_one = json.loads((EVIDENCE / folder / "fresh950" / f"{variant}.json").read_text())
+        assert [r["seed"] for r in rollouts] == [r["seed"] for r in at_one["rollouts"]], f.name
