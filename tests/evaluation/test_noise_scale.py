@@ -13,37 +13,20 @@ from mitas_cli.main import main
 from mitas_data.data.dataset import WindowDataset
 from mitas_data.errors import ConfigError
 from mitas_data.evaluation.closed_loop import evaluate_sim
-from mitas_data.evaluation.onnx_export import export_onnx
 from mitas_data.evaluation.onnx_policy import OnnxPolicy, check_noise_scale
 from mitas_data.evaluation.planners import TorchPlanner
 from mitas_data.evaluation.runs import load_run
 from mitas_data.functional import minmax_unnormalize
-from mitas_data.sim import record_sim
-from mitas_data.training.config import TrainConfig
-from mitas_data.training.loop import train
 from mitas_data.training.sampling import step_generator
+
+from .conftest import train_tiny_run
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     """(episodes, run, exported .onnx): a tiny V+G run with non-trivial weights."""
     root = tmp_path_factory.mktemp("noise")
-    record_sim(root / "eps", task="key_insertion", episodes=2, seed=11)
-    cfg = TrainConfig(
-        preset="tiny",
-        sensors="V+G",
-        steps=3,
-        batch_size=4,
-        val_fraction=0.0,
-        lr_policy=2e-2,
-        lr_encoder=2e-2,
-        warmup_steps=1,
-    )
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MITAS_CACHE_DIR", str(root / "cache"))
-        train([root / "eps"], root / "run", cfg)
-        export_onnx(root / "run", root / "policy.onnx", flow_steps=4)
-    return root / "eps", root / "run", root / "policy.onnx"
+    return train_tiny_run(root, sensors="V+G", episodes=2, seed=11, model_options={})
 
 
 def _obs(eps: Path, sensors: tuple[str, ...]) -> dict[str, np.ndarray]:

@@ -27,8 +27,8 @@ from mitas_data.evaluation.onnx_policy import OnnxPolicy
 from mitas_data.evaluation.runs import load_run
 from mitas_data.functional import minmax_unnormalize
 from mitas_data.sim import record_sim
-from mitas_data.training.config import TrainConfig
-from mitas_data.training.loop import train
+
+from .conftest import train_tiny_run
 
 
 @pytest.fixture(scope="module")
@@ -36,23 +36,9 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]
     """(episodes, run, exported .onnx): a tiny V+G+E run with the mean prior, trained at a
     high learning rate for a few steps so that every layer holds non-trivial weights."""
     root = tmp_path_factory.mktemp("onnx")
-    record_sim(root / "eps", task="key_insertion", episodes=3, seed=5)
-    cfg = TrainConfig(
-        preset="tiny",
-        sensors="V+G+E",
-        steps=3,
-        batch_size=4,
-        val_fraction=0.0,
-        lr_policy=2e-2,
-        lr_encoder=2e-2,
-        warmup_steps=1,
-        model_options={"mean_prior": True},
+    return train_tiny_run(
+        root, sensors="V+G+E", episodes=3, seed=5, model_options={"mean_prior": True}
     )
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MITAS_CACHE_DIR", str(root / "cache"))
-        train([root / "eps"], root / "run", cfg)
-    export_onnx(root / "run", root / "policy.onnx", flow_steps=4)
-    return root / "eps", root / "run", root / "policy.onnx"
 
 
 def _torch_chunk(
