@@ -45,9 +45,19 @@ class Zeroed:
         self.horizon, self.trained_tasks = planner.horizon, planner.trained_tasks
         self.trained_revisions = planner.trained_revisions
 
-    def plan(self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int) -> Any:
+    def plan(
+        self,
+        obs: dict[str, Any],
+        *,
+        seed: int,
+        index: int,
+        flow_steps: int,
+        noise_scale: float = 1.0,
+    ) -> Any:
         quiet = {**obs, "evetac": np.zeros_like(obs["evetac"])}
-        return self.planner.plan(quiet, seed=seed, index=index, flow_steps=flow_steps)
+        return self.planner.plan(
+            quiet, seed=seed, index=index, flow_steps=flow_steps, noise_scale=noise_scale
+        )
 
 
 def zeroed_success(planner: Planner, task: str, *, seed: int, n_act: int, n: int) -> int:
@@ -79,9 +89,21 @@ class Counterfactual(Zeroed):
         self.env = env
         self.log: list[tuple[str, float, float, float, float, float]] = []
 
-    def plan(self, obs: dict[str, Any], *, seed: int, index: int, flow_steps: int) -> Any:
-        acts = self.planner.plan(obs, seed=seed, index=index, flow_steps=flow_steps)
-        alt = super().plan(obs, seed=seed, index=index, flow_steps=flow_steps)  # Evetac zeroed
+    def plan(
+        self,
+        obs: dict[str, Any],
+        *,
+        seed: int,
+        index: int,
+        flow_steps: int,
+        noise_scale: float = 1.0,
+    ) -> Any:
+        acts = self.planner.plan(
+            obs, seed=seed, index=index, flow_steps=flow_steps, noise_scale=noise_scale
+        )
+        alt = super().plan(  # Evetac zeroed
+            obs, seed=seed, index=index, flow_steps=flow_steps, noise_scale=noise_scale
+        )
         events = float(np.abs(obs["evetac"]).sum() / DEFAULT_EVENT_SCALE)
         yaw, alt_yaw = abs(np.degrees(acts[0, 3])), abs(np.degrees(alt[0, 3]))
         self.log.append(

@@ -247,9 +247,9 @@ def evaluate_sim(
     runtime, as there). ``noise_scale`` multiplies the flow's start noise of every plan (1: as
     trained; 0: the flow from x0 = 0, so a policy repeats itself where its observation does)."""
     from mitas_data.sim import make_env
+    from mitas_data.sim.record import episode_seed, record_sim_episode
 
     check_noise_scale(noise_scale)
-    from mitas_data.sim.record import episode_seed, record_sim_episode
 
     planner = load_planner(run, device=device, threads=threads, runtime=runtime)
     env = make_env(task, seed=seed)
