@@ -45,19 +45,11 @@ class Zeroed:
         self.horizon, self.trained_tasks = planner.horizon, planner.trained_tasks
         self.trained_revisions = planner.trained_revisions
 
-    def plan(
-        self,
-        obs: dict[str, Any],
-        *,
-        seed: int,
-        index: int,
-        flow_steps: int,
-        noise_scale: float = 1.0,
-    ) -> Any:
+    def plan(self, obs: dict[str, Any], **how: Any) -> Any:
+        """The wrapped planner's chunk for ``obs`` with Evetac zeroed; ``how``: the keyword
+        options of :meth:`Planner.plan` (seed, index, flow_steps, noise_scale), passed on."""
         quiet = {**obs, "evetac": np.zeros_like(obs["evetac"])}
-        return self.planner.plan(
-            quiet, seed=seed, index=index, flow_steps=flow_steps, noise_scale=noise_scale
-        )
+        return self.planner.plan(quiet, **how)
 
 
 def zeroed_success(planner: Planner, task: str, *, seed: int, n_act: int, n: int) -> int:
@@ -89,21 +81,9 @@ class Counterfactual(Zeroed):
         self.env = env
         self.log: list[tuple[str, float, float, float, float, float]] = []
 
-    def plan(
-        self,
-        obs: dict[str, Any],
-        *,
-        seed: int,
-        index: int,
-        flow_steps: int,
-        noise_scale: float = 1.0,
-    ) -> Any:
-        acts = self.planner.plan(
-            obs, seed=seed, index=index, flow_steps=flow_steps, noise_scale=noise_scale
-        )
-        alt = super().plan(  # Evetac zeroed
-            obs, seed=seed, index=index, flow_steps=flow_steps, noise_scale=noise_scale
-        )
+    def plan(self, obs: dict[str, Any], **how: Any) -> Any:
+        acts = self.planner.plan(obs, **how)
+        alt = super().plan(obs, **how)  # Evetac zeroed
         events = float(np.abs(obs["evetac"]).sum() / DEFAULT_EVENT_SCALE)
         yaw, alt_yaw = abs(np.degrees(acts[0, 3])), abs(np.degrees(alt[0, 3]))
         self.log.append(
