@@ -79,9 +79,7 @@ class TorchPlanner:
         check_noise_scale(noise_scale)
         policy = self.loaded.policy
         batch = {k: torch.from_numpy(v)[None].to(self.device) for k, v in obs.items()}
-        g = step_generator(seed, index, 3)
-        shape = (1, policy.config.horizon, policy.config.action_dim)
-        x0 = torch.randn(shape, generator=g, device=g.device).to(self.device) * noise_scale
+        x0 = policy.start_noise(1, self.device, step_generator(seed, index, 3)) * noise_scale
         chunk = policy.sample(batch, steps=flow_steps, noise=x0)
         stats = self.loaded.stats.action
         acts = minmax_unnormalize(chunk[0].cpu().numpy(), stats.min, stats.max)

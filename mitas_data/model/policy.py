@@ -268,7 +268,11 @@ class MitasPolicy(nn.Module):
         return xt - t.view(-1, 1, 1) * mu.detach()
 
     # --- inference -------------------------------------------------------------------------
-    def _noise(self, batch: int, device: torch.device, generator: torch.Generator | None) -> Tensor:
+    def start_noise(
+        self, batch: int, device: torch.device, generator: torch.Generator | None
+    ) -> Tensor:
+        """The flow's start x0 ~ N(0, I), (batch, H, d_a) on ``device``, drawn from
+        ``generator`` on its own device: what ``sample`` starts from when given no noise."""
         shape = (batch, self.config.horizon, self.config.action_dim)
         gdev = generator.device if generator is not None else device
         return torch.randn(shape, generator=generator, device=gdev).to(device)
@@ -321,7 +325,7 @@ class MitasPolicy(nn.Module):
     ) -> tuple[Tensor, AttentionCapture | None]:
         sensors = self._sensors(sensors)
         cond = self.encoder(obs, sensors)
-        x0 = self._noise(cond.shape[0], cond.device, generator) if noise is None else noise
+        x0 = self.start_noise(cond.shape[0], cond.device, generator) if noise is None else noise
         captured: list[list[Tensor]] = []
 
         def capture_list(step: int) -> list[Tensor] | None:
