@@ -221,6 +221,12 @@ def _expected_config(
     return TrainConfig.from_toml(recipe, **given)
 
 
+def warm_config(recipe: Path, source: Path) -> Any:
+    """The TrainConfig a warm-start recipe resolves to for runs that start from ``source``
+    (a frozen one, ``freeze_copied``, is refused without its source)."""
+    return _expected_config(recipe, "V+G+E", False, None, 0, source)
+
+
 def _describe(m: Any) -> str:
     """The measured model in words, fusion layers included (the tiny preset has none)."""
     fusion = (
@@ -676,7 +682,7 @@ def main(argv: list[str] | None = None) -> int:
     held = work / "episodes" / "heldout"
     rollout_seed = args.seed + 777_000
     cfg0 = _expected_config(args.config, "V+G+E", False, args.steps, args.train_seed)
-    warm_cfg = _expected_config(args.warm_config, "V+G+E", False, None, 0) if warm else None
+    warm_cfg = warm_config(args.warm_config, work / "runs" / str(args.warm_from)) if warm else None
     res: dict[str, Any] = {
         "status": "running",
         "command": "PYTHONPATH=. .venv/bin/python examples/evidence.py "

@@ -76,8 +76,8 @@ def test_exported_graph_equals_the_policy_on_recorded_windows(
         got.append(chunk)
     # not trivially equal: the chunk depends on the observation and the head moved the noise
     assert np.abs(got[0] - got[-1]).max() > 1e-3 and np.abs(got[0] - noise).max() > 1e-2
-    one = policy.plan({s: v[-1] for s, v in obs.items()}, seed=7, index=0)
-    np.testing.assert_allclose(one, actions[0], rtol=1e-5, atol=1e-7)
+    planned = policy.plan({s: v[-1] for s, v in obs.items()}, seed=7, index=0)
+    np.testing.assert_allclose(planned, actions[0], rtol=1e-5, atol=1e-7)
 
 
 EVIDENCE_RUN = (
