@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from mitas_data.evaluation.runs import load_run
 from mitas_data.sensors import parse_sensors
@@ -14,12 +15,20 @@ from mitas_data.sensors import parse_sensors
 EVIDENCE = Path(__file__).resolve().parents[2] / "docs" / "evidence"
 RUNS = sorted(p.parent for p in EVIDENCE.glob("*/*/config.json"))
 
+#: V+G+E warm-started from the folder's V+G with the copied weights frozen
+#: (examples/train_evidence_frozen.toml): only Evetac's stem, embedding and readout trained
+FROZEN = (
+    "key_insertion-rigid1600-frozen",
+    "key_insertion-rigid1600-seed1-frozen",
+    "key_insertion-rigid1600-seed2-frozen",
+)
 #: the V+G+E warm starts made since the stem-centre count is copied with the centres
 WARM_FIXED = (
     "key_insertion-rigid1600-seed1-warmfix",
     "key_insertion-rigid1600-seed1-gentle",
     "key_insertion-rigid1600-gentle",
     "key_insertion-rigid1600-seed2-gentle",
+    *FROZEN,
 )
 
 
@@ -117,6 +126,28 @@ def test_the_warm_starts_since_the_fix_copied_the_centre_count() -> None:
     for folder in WARM_FIXED:
         assert "encoder.centre_updates" in copied(folder), folder
     assert "encoder.centre_updates" not in copied("key_insertion-rigid1600-seed1")
+
+
+def test_a_frozen_warm_start_kept_its_source_weights_bit_for_bit() -> None:
+    """The frozen V+G+E of these folders computes V+G's wrist and GelSight features and DiT head
+    with V+G's very weights (and its stem centres): what it adds is Evetac's branch alone."""
+    from mitas_data.training.checkpoint import load_checkpoint
+
+    for folder in FROZEN:
+        vge = load_checkpoint(EVIDENCE / folder / "V+G+E", weights_only=True)
+        vg = load_checkpoint(EVIDENCE / folder / "V+G", weights_only=True)
+        init = vge.meta["init_from"]
+        copied = set(init["copied"])
+        assert init["frozen"] > 0 and len(copied) > 50, folder
+        params = dict(load_run(EVIDENCE / folder / "V+G+E").policy.named_parameters())
+        assert {k for k in params if k in copied} == {k for k in params if k in vg.model}
+        fresh = set(vge.model) - copied
+        assert fresh and all("evetac" in k for k in fresh), sorted(fresh)
+        for k in sorted(copied):
+            if k in params or k in ("encoder.centre_wrist", "encoder.centre_gelsight"):
+                assert torch.equal(vge.model[k], vg.model[k]), f"{folder}: {k} moved"
+        readout = vge.model["prior.readouts.evetac.weight"]  # starts at zero (warm.py)
+        assert readout.abs().max() > 0, f"{folder}: Evetac's branch did not train"
 
 
 def test_fresh_reset_summaries_add_up_and_share_no_reset_with_the_table() -> None:
