@@ -3,6 +3,7 @@ hold the sensor set their folder names, and their committed rollout summaries ad
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -139,6 +140,8 @@ def test_a_frozen_warm_start_kept_its_source_weights_bit_for_bit() -> None:
         init = vge.meta["init_from"]
         copied = set(init["copied"])
         assert init["frozen"] > 0 and len(copied) > 50, folder
+        source = (vg.path / "model.safetensors").read_bytes()  # the very V+G it started from
+        assert init["weights"] == hashlib.sha256(source).hexdigest(), folder
         params = dict(load_run(EVIDENCE / folder / "V+G+E").policy.named_parameters())
         assert {k for k in params if k in copied} == {k for k in params if k in vg.model}
         fresh = set(vge.model) - copied
