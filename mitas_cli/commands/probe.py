@@ -25,7 +25,15 @@ def probe(
             show_default=False,
         ),
     ],
-    windows: Annotated[int, typer.Option(min=1, help="Windows per episode, evenly spaced.")] = 8,
+    windows: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help="Windows per episode, evenly spaced from the first to the last; 1 probes each "
+            "episode's first window only (the reset, before the arm has moved: on expert demos "
+            "later windows show the expert's correction for the grasp to the wrist camera).",
+        ),
+    ] = 8,
     folds: Annotated[int, typer.Option(min=2, help="Episode-wise cross-validation folds.")] = 5,
     alpha: Annotated[
         float, typer.Option(min=0.0, help="Ridge penalty, per training window.")

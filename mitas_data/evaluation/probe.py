@@ -95,8 +95,8 @@ def _pooled(x: torch.Tensor, *, events: bool) -> torch.Tensor:
 
 
 def window_rows(ds: WindowDataset, per_episode: int | None) -> np.ndarray:
-    """Dataset rows probed: ``per_episode`` evenly spaced windows of every episode (all when
-    None)."""
+    """Dataset rows probed: ``per_episode`` evenly spaced windows of every episode, its first
+    and last included (all when None; 1: the first window only, at the reset)."""
     rows = []
     for e in range(len(ds.episodes)):
         mine = np.asarray(ds.episode_rows(e))

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from mitas_cli.main import main
+from mitas_data.data.dataset import WindowDataset
 from mitas_data.data.privileged import CONTACT_TARGET, contact_forces, force_at
 from mitas_data.episode import EpisodeReader
 from mitas_data.errors import DataError
-from mitas_data.evaluation.probe import LEVELS, TARGETS, probe_run
+from mitas_data.evaluation.probe import LEVELS, TARGETS, probe_run, window_rows
 from mitas_data.sim import make_env, record_sim
 from mitas_data.training.config import TrainConfig
 from mitas_data.training.loop import train
@@ -131,3 +132,20 @@ def test_the_contact_trace_is_the_sims_force_at_each_pose(
     with pytest.raises(DataError, match="contact_force_n") as err:
         contact_forces(real)
     assert err.value.path == real
+
+
+def test_probed_rows_are_spread_from_each_episodes_first_window(
+    sim_run: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """``--windows 1`` probes the reset window of each episode (the wrist camera's blindness
+    check); more windows run from the first to the last, and None takes every window."""
+    eps, _ = sim_run
+    monkeypatch.setenv("MITAS_CACHE_DIR", str(tmp_path / "cache"))
+    ds = WindowDataset(sorted(eps.glob("*.mcap")), sensors="V+G")
+    per = [ds.episode_rows(e) for e in range(len(ds.episodes))]
+    assert window_rows(ds, 1).tolist() == [r[0] for r in per]
+    three = window_rows(ds, 3).reshape(len(per), 3)
+    assert three[:, 0].tolist() == [r[0] for r in per]
+    assert three[:, -1].tolist() == [r[-1] for r in per]
+    assert np.all(np.diff(three, axis=1) > 0)
+    assert window_rows(ds, None).tolist() == list(range(len(ds)))
