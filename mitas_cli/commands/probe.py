@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
 
 from .._console import console, progress_bar
+
+if TYPE_CHECKING:
+    from mitas_data.functional.probe import ProbeScore
 
 
 def probe(
@@ -77,9 +80,15 @@ def probe(
         table.add_column(f"{t.removeprefix('in_hand_')} ({unit})", justify="right")
     for sensor, levels in report.scores.items():
         for level, by_t in levels.items():
-            table.add_row(sensor, level, *(f"{v.r2:+.2f} ({v.rms:.2f})" for v in by_t.values()))
+            table.add_row(sensor, level, *(_cell(v) for v in by_t.values()))
     console.print(table)
     console.print(f"saved {target}", highlight=False)
+
+
+def _cell(score: ProbeScore) -> str:
+    """R² (rms), or a dash where the target does not vary over the probed windows (the contact
+    force at the reset, with --windows 1): R² is undefined there."""
+    return "— (constant)" if score.std == 0 else f"{score.r2:+.2f} ({score.rms:.2f})"
 
 
 def register(app: typer.Typer) -> None:

@@ -65,6 +65,14 @@ def test_cli_probe_prints_the_table(
     assert code == 0 and out.exists()
     text = capsys.readouterr().out
     assert "gelsight" in text and "tokens" in text and "yaw_deg" in text
+    assert "constant" not in text  # two windows: free at the reset, pushing at the end
+    assert main(["probe", str(run), "--data", str(eps), "--windows", "1", "--folds", "2",
+                 "-o", str(out)]) == 0  # fmt: skip
+    rows = [line for line in capsys.readouterr().out.splitlines() if "tokens" in line]
+    assert len(rows) == 2  # wrist, gelsight
+    # at the reset every force is 0 N: its R² is undefined, not "no better than the mean"
+    assert all(row.rstrip().endswith("— (constant)") for row in rows)
+    assert all(row.count("(constant)") == 1 for row in rows)
 
 
 def test_episodes_without_the_privileged_pose_are_refused(
