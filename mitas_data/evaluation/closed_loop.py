@@ -48,6 +48,9 @@ class SimEvaluation:
     ci95: tuple[float, float]
     rollouts: list[Rollout]
     noise_scale: float = 1.0  # the flow's start noise x0 times this (1: sampled as trained)
+    n_act: int = 2  # actions executed per plan
+    flow_steps: int = 10  # Euler steps K per plan
+    seed: int = 0  # the rollouts' reset and noise seed (--seed)
 
     @property
     def success_rate(self) -> float:
@@ -62,6 +65,9 @@ class SimEvaluation:
             "success_rate": self.success_rate,
             "ci95": list(self.ci95),
             "noise_scale": self.noise_scale,
+            "n_act": self.n_act,
+            "flow_steps": self.flow_steps,
+            "seed": self.seed,
             "rollouts": [
                 {
                     "path": str(r.path),
@@ -282,7 +288,16 @@ def evaluate_sim(
             progress(i + 1, episodes, rollouts[-1])
     wins = sum(r.success for r in rollouts)
     result = SimEvaluation(
-        Path(run), task, episodes, wins, wilson_interval(wins, episodes), rollouts, noise_scale
+        Path(run),
+        task,
+        episodes,
+        wins,
+        wilson_interval(wins, episodes),
+        rollouts,
+        noise_scale,
+        n_act=n_act,
+        flow_steps=flow_steps,
+        seed=seed,
     )
     (Path(out) / "eval_sim.json").write_text(json.dumps(result.to_json(), indent=2))
     return result

@@ -188,3 +188,43 @@ def test_noise_scale_summaries_are_of_committed_runs_on_the_fresh_resets() -> No
         assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
         at_one = json.loads((EVIDENCE / folder / "fresh950" / f"{variant}.json").read_text())
         assert [r["seed"] for r in rollouts] == [r["seed"] for r in at_one["rollouts"]], f.name
+
+
+def test_n_act_summaries_are_of_committed_runs_on_the_fresh_resets() -> None:
+    """The replanning sweep (key_insertion-n-act/<folder>__<variant>__n<N>.json) reruns
+    committed checkpoints on the very resets of their n_act = 2 summary (fresh950), with the
+    n_act its name gives and its file records, and within the paper's 1-3."""
+    files = sorted((EVIDENCE / "key_insertion-n-act").glob("*__*__n*.json"))
+    assert len(files) >= 4
+    for f in files:
+        folder, variant, n = f.stem.split("__")
+        js = json.loads(f.read_text())
+        assert js["run"].endswith(f"{folder}/{variant}"), f.name
+        assert js["n_act"] == int(n[1:]) in (1, 3), f.name
+        assert (js["flow_steps"], js["noise_scale"], js["seed"]) == (10, 1.0, 950_000), f.name
+        rollouts = js["rollouts"]
+        assert len(rollouts) == js["episodes"] == 200
+        assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
+        at_two = json.loads((EVIDENCE / folder / "fresh950" / f"{variant}.json").read_text())
+        assert [r["seed"] for r in rollouts] == [r["seed"] for r in at_two["rollouts"]], f.name
+
+
+def test_the_committed_vision_only_policy_is_blind_to_the_grasp_at_the_reset(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The reset-window probe of ANALYSIS.md (key_insertion-rigid1600), on 20 new demos: at the
+    reset the wrist tokens of the committed V do not determine the in-hand yaw (R² < 0.2),
+    while the GelSight tokens of the committed V+G do (R² > 0.6). Later windows of an expert
+    demo would show the expert's correction for the grasp to the camera instead."""
+    from mitas_data.evaluation.probe import probe_run
+    from mitas_data.sim import record_sim
+
+    monkeypatch.setenv("MITAS_CACHE_DIR", str(tmp_path / "cache"))
+    eps = tmp_path / "eps"
+    record_sim(eps, task="key_insertion", episodes=20, seed=6_000_000, expert_push_mm=2.0)
+    folder = EVIDENCE / "key_insertion-rigid1600"
+    blind = probe_run(folder / "V", [eps], windows_per_episode=1)
+    seeing = probe_run(folder / "V+G", [eps], windows_per_episode=1)
+    assert (blind.episodes, blind.windows) == (20, 20)
+    assert blind.scores["wrist"]["tokens"]["in_hand_yaw_deg"].r2 < 0.2
+    assert seeing.scores["gelsight"]["tokens"]["in_hand_yaw_deg"].r2 > 0.6

@@ -17,6 +17,7 @@ from mitas_data.evaluation.onnx_policy import OnnxPolicy, check_noise_scale
 from mitas_data.evaluation.planners import TorchPlanner
 from mitas_data.evaluation.runs import load_run
 from mitas_data.functional import minmax_unnormalize
+from mitas_data.sim.record import episode_seed
 from mitas_data.training.sampling import step_generator
 
 from .conftest import train_tiny_run
@@ -102,7 +103,11 @@ def test_eval_sim_records_the_scale_and_the_cli_takes_it(
     args = ["eval", str(run), "--sim", "--episodes", "1", "--flow-steps", "4", "--seed", "3"]
     assert main([*args, "-o", str(tmp_path / "b"), "--noise-scale", "0.5"]) == 0
     assert "start noise x0.5" in " ".join(capsys.readouterr().out.split())
-    assert json.loads((tmp_path / "b" / "eval_sim.json").read_text())["noise_scale"] == 0.5
+    summary = json.loads((tmp_path / "b" / "eval_sim.json").read_text())
+    assert summary["noise_scale"] == 0.5
+    # the protocol travels with the result: n_act (default 2), K, and the reset seed
+    assert (summary["n_act"], summary["flow_steps"], summary["seed"]) == (2, 4, 3)
+    assert [r["seed"] for r in summary["rollouts"]] == [episode_seed(3, 0)]
     assert main([*args, "-o", str(tmp_path / "c"), "--noise-scale", "-1"]) == 2
     assert not (tmp_path / "c").exists()
     assert main(["eval", str(run), "--data", str(eps), "--noise-scale", "0"]) == 2
