@@ -22,6 +22,7 @@ FROZEN = (
     "key_insertion-rigid1600-frozen",
     "key_insertion-rigid1600-seed1-frozen",
     "key_insertion-rigid1600-seed2-frozen",
+    "key_insertion-rigid1600-seed3-frozen",  # its V+G trained in the same folder (seed 3)
 )
 #: the V+G+E warm starts made since the stem-centre count is copied with the centres
 WARM_FIXED = (
