@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -173,41 +174,41 @@ def test_fresh_reset_summaries_add_up_and_share_no_reset_with_the_table() -> Non
         assert not {r["seed"] for r in rollouts} & {r["seed"] for r in table}
 
 
+def _sweep(name: str) -> list[tuple[Path, dict[str, Any], str]]:
+    """The summaries of a sweep folder (<name>/<folder>__<variant>__<setting>.json), each
+    checked to rerun a committed checkpoint on the very resets of its fresh950 summary and to
+    add up; with its JSON and its setting (the name's last part)."""
+    files = sorted((EVIDENCE / name).glob("*__*__*.json"))
+    assert len(files) >= 4, name
+    out = []
+    for f in files:
+        folder, variant, setting = f.stem.split("__")
+        js = json.loads(f.read_text())
+        assert js["run"].endswith(f"{folder}/{variant}"), f.name
+        rollouts = js["rollouts"]
+        assert len(rollouts) == js["episodes"] == 200
+        assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
+        base = json.loads((EVIDENCE / folder / "fresh950" / f"{variant}.json").read_text())
+        assert [r["seed"] for r in rollouts] == [r["seed"] for r in base["rollouts"]], f.name
+        out.append((f, js, setting))
+    return out
+
+
 def test_noise_scale_summaries_are_of_committed_runs_on_the_fresh_resets() -> None:
     """The start-noise sweep (key_insertion-noise-scale/<folder>__<variant>__x<S>.json) reruns
     committed checkpoints on the very resets of their scale-1 summary (fresh950), at the scale
     its name gives and its file records."""
-    files = sorted((EVIDENCE / "key_insertion-noise-scale").glob("*__*__x*.json"))
-    assert len(files) >= 4
-    for f in files:
-        folder, variant, scale = f.stem.split("__")
-        js = json.loads(f.read_text())
-        assert js["run"].endswith(f"{folder}/{variant}"), f.name
-        assert js["noise_scale"] == float(scale[1:]), f.name
-        rollouts = js["rollouts"]
-        assert len(rollouts) == js["episodes"] == 200
-        assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
-        at_one = json.loads((EVIDENCE / folder / "fresh950" / f"{variant}.json").read_text())
-        assert [r["seed"] for r in rollouts] == [r["seed"] for r in at_one["rollouts"]], f.name
+    for f, js, scale in _sweep("key_insertion-noise-scale"):
+        assert js["noise_scale"] == float(scale.removeprefix("x")), f.name
 
 
 def test_n_act_summaries_are_of_committed_runs_on_the_fresh_resets() -> None:
     """The replanning sweep (key_insertion-n-act/<folder>__<variant>__n<N>.json) reruns
     committed checkpoints on the very resets of their n_act = 2 summary (fresh950), with the
     n_act its name gives and its file records, and within the paper's 1-3."""
-    files = sorted((EVIDENCE / "key_insertion-n-act").glob("*__*__n*.json"))
-    assert len(files) >= 4
-    for f in files:
-        folder, variant, n = f.stem.split("__")
-        js = json.loads(f.read_text())
-        assert js["run"].endswith(f"{folder}/{variant}"), f.name
-        assert js["n_act"] == int(n[1:]) in (1, 3), f.name
+    for f, js, n in _sweep("key_insertion-n-act"):
+        assert js["n_act"] == int(n.removeprefix("n")) in (1, 3), f.name
         assert (js["flow_steps"], js["noise_scale"], js["seed"]) == (10, 1.0, 950_000), f.name
-        rollouts = js["rollouts"]
-        assert len(rollouts) == js["episodes"] == 200
-        assert sum(bool(r["success"]) for r in rollouts) == js["successes"]
-        at_two = json.loads((EVIDENCE / folder / "fresh950" / f"{variant}.json").read_text())
-        assert [r["seed"] for r in rollouts] == [r["seed"] for r in at_two["rollouts"]], f.name
 
 
 def test_the_committed_vision_only_policy_is_blind_to_the_grasp_at_the_reset(
