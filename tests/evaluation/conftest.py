@@ -1,8 +1,12 @@
-"""Shared fixtures' builder for the evaluation tests: a tiny trained run and its export."""
+"""Shared builders for the evaluation tests: a tiny trained run and its export, and the
+example scripts loaded as modules."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import pytest
@@ -11,6 +15,19 @@ from mitas_data.evaluation.onnx_export import export_onnx
 from mitas_data.sim import record_sim
 from mitas_data.training.config import TrainConfig
 from mitas_data.training.loop import train
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+def load_example(name: str) -> ModuleType:
+    """examples/<name>.py imported as the module ``name`` (the examples are scripts, not a
+    package)."""
+    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def train_tiny_run(

@@ -2,25 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import cv2
 
-SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "noise_sweep.py"
-
-
-def _module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("noise_sweep", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
+from .conftest import load_example
 
 
 def _summary(path: Path, rollouts: list[tuple[bool, float, int, int]], scale: float | None) -> Path:
@@ -38,7 +26,7 @@ def _summary(path: Path, rollouts: list[tuple[bool, float, int, int]], scale: fl
 
 
 def test_counts_table_and_chart(tmp_path: Path) -> None:
-    sweep = _module()
+    sweep = load_example("noise_sweep")
     a = _summary(tmp_path / "a.json", [(True, 12.0, 0, 30), (False, 5.0, 2, 150)], 0.0)
     b = _summary(
         tmp_path / "b.json", [(True, 12.0, 1, 40), (True, 12.0, 3, 60), (False, 0.0, 4, 150)], None
